@@ -1,0 +1,200 @@
+"""Derive the Parquet tables of a session from its MCAP file (at stop, and by ``acq recover``).
+
+One reader for both cases: records are read in order and a truncated tail (a killed recorder) ends the
+read at the last whole chunk. Tables go to temporary names, then are renamed.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+from mcap.exceptions import McapError
+from mcap.records import Channel, Message, Schema
+from mcap.stream_reader import StreamReader
+from mcap_protobuf.decoder import DecoderFactory
+
+from schemas import tables as S
+from schemas import topics as T
+from schemas.rig import FORCE_CHANNELS
+
+
+@dataclass
+class Derived:
+    tables: dict[str, pa.Table]
+    last_t_ns: int
+    truncated: bool
+    messages: int
+    counts: dict[str, int] = field(default_factory=dict)
+
+
+def _read_messages(path: Path):
+    """Yield ``(topic, decoded, log_time)``; returns True via StopIteration value if the file ended early."""
+    factory = DecoderFactory()
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    decoders = {}
+    with open(path, "rb") as fh:
+        reader = StreamReader(fh, skip_magic=False, emit_chunks=False)
+        try:
+            for rec in reader.records:
+                if isinstance(rec, Schema):
+                    schemas[rec.id] = rec
+                elif isinstance(rec, Channel):
+                    channels[rec.id] = rec
+                elif isinstance(rec, Message):
+                    ch = channels[rec.channel_id]
+                    dec = decoders.get(rec.channel_id)
+                    if dec is None:
+                        dec = factory.decoder_for(ch.message_encoding, schemas[ch.schema_id])
+                        decoders[rec.channel_id] = dec
+                    yield ch.topic, dec(rec.data), rec.log_time
+        except (McapError, EOFError, ValueError, KeyError, OSError) as exc:  # truncated or damaged tail
+            yield "__truncated__", str(exc), 0
+
+
+def derive_tables(mcap_path: Path, *, daq_t_first_ns: int | None = None, audio_scale: float = 1.0) -> Derived:
+    """Read ``raw.mcap`` and build every table (see ``schemas.tables``).
+
+    ``audio_scale`` [Pa per code] converts the pcm-s16 microphone codes (the manifest's channel ``p``).
+    """
+    force_blocks, audio_blocks, ir_rows = [], [], []
+    rob = defaultdict(list)
+    spin, truth, events = defaultdict(list), defaultdict(list), defaultdict(list)
+    truncated, last_t, n_msgs = False, 0, 0
+    for topic, msg, log_time in _read_messages(Path(mcap_path)):
+        if topic == "__truncated__":
+            truncated = True
+            break
+        n_msgs += 1
+        last_t = max(last_t, log_time)
+        if topic == T.TOPIC_FORCE:
+            codes = np.frombuffer(msg.data, dtype="<i2").reshape(-1, len(msg.channels))
+            force_blocks.append((int(msg.first_index), T.stamp_ns(msg.timestamp), msg.sample_rate,
+                                 list(msg.channels), np.asarray(msg.scale), codes))
+        elif topic == T.TOPIC_AUDIO:
+            audio_blocks.append((T.stamp_ns(msg.timestamp), msg.sample_rate, np.frombuffer(msg.data, "<i2")))
+        elif topic == T.TOPIC_IR:
+            ir_rows.append((T.stamp_ns(msg.timestamp), int(msg.frame_id.split(":")[-1]), msg.width, msg.height,
+                            msg.data))
+        elif topic in (T.TOPIC_JOINTS, T.TOPIC_JOINTS_CMD):
+            key = "q" if topic == T.TOPIC_JOINTS else "q_cmd"
+            rob[key].append([j.position for j in msg.joints])
+            if key == "q":
+                rob["t_ns"].append(T.stamp_ns(msg.timestamp))
+        elif topic in (T.TOPIC_TCP, T.TOPIC_TCP_CMD):
+            p, o = msg.pose.position, msg.pose.orientation
+            if topic == T.TOPIC_TCP:
+                rob["pose"].append((p.x, p.y, p.z, o.x, o.y, o.z, o.w))
+            else:
+                rob["pos_cmd"].append((p.x, p.y, p.z))
+        elif topic == T.TOPIC_SPINDLE:
+            spin["t_ns"].append(T.stamp_ns(msg.timestamp))
+            spin["n_cmd"].append(msg.n_cmd)
+            spin["n_meas"].append(msg.n_meas)
+            spin["fault"].append(msg.fault)
+        elif topic == T.TOPIC_TRUTH:
+            for k in ("dT", "layer", "hardness", "depth_mm", "cutting"):
+                truth[k].append(getattr(msg, k))
+            truth["t_ns"].append(T.stamp_ns(msg.timestamp))
+        elif topic == T.TOPIC_EVENTS:
+            events["t_ns"].append(T.stamp_ns(msg.timestamp))
+            events["kind"].append(msg.name)
+            events["level"].append({1: "debug", 2: "info", 3: "warning", 4: "error", 5: "fatal"}.get(msg.level, "info"))
+            events["detail"].append(msg.message)
+
+    tables: dict[str, pa.Table] = {}
+    tables["force"] = _force_table(force_blocks, daq_t_first_ns)
+    tables["audio"] = _audio_table(audio_blocks, force_blocks, daq_t_first_ns, audio_scale)
+    tables["ir"] = pa.Table.from_arrays(
+        [pa.array([r[i] for r in ir_rows], type=f.type) for i, f in enumerate(S.IR)], schema=S.IR)
+    tables["robot"] = _robot_table(rob)
+    tables["spindle"] = pa.Table.from_pydict({k: spin[k] for k in S.SPINDLE.names}, schema=S.SPINDLE)
+    tables["events"] = pa.Table.from_pydict({k: events[k] for k in S.EVENTS.names}, schema=S.EVENTS)
+    if truth["t_ns"]:
+        tables["truth"] = pa.Table.from_pydict({k: truth[k] for k in S.TRUTH.names}, schema=S.TRUTH)
+    counts = {k: v.num_rows for k, v in tables.items()}
+    return Derived(tables=tables, last_t_ns=last_t, truncated=truncated, messages=n_msgs, counts=counts)
+
+
+def _t_first(force_blocks, daq_t_first_ns):
+    if daq_t_first_ns is not None:
+        return int(daq_t_first_ns)
+    first, ts, fs = force_blocks[0][:3]
+    return ts - round(first * 1e9 / fs)
+
+
+def _force_table(blocks, daq_t_first_ns) -> pa.Table:
+    if not blocks:
+        return S.FORCE.empty_table()
+    t_first = _t_first(blocks, daq_t_first_ns)
+    fs = blocks[0][2]
+    names = blocks[0][3]
+    scale = blocks[0][4]
+    idx = np.concatenate([first + np.arange(len(c), dtype=np.int64) for first, _, _, _, _, c in blocks])
+    codes = np.concatenate([c for *_, c in blocks])
+    values = codes.astype(np.float32) * scale.astype(np.float32)
+    t_ns = t_first + np.round(idx * (1e9 / fs)).astype(np.int64)
+    cols = {"t_ns": t_ns}
+    for ch in FORCE_CHANNELS:
+        cols[ch] = values[:, names.index(ch)]
+    return pa.Table.from_pydict(cols, schema=S.FORCE)
+
+
+def _audio_table(blocks, force_blocks, daq_t_first_ns, scale) -> pa.Table:
+    if not blocks:
+        return S.AUDIO.empty_table()
+    t_first = _t_first(force_blocks, daq_t_first_ns) if force_blocks else blocks[0][0]
+    fs = blocks[0][1]
+    idx = np.concatenate([round((ts - t_first) * fs / 1e9) + np.arange(len(c), dtype=np.int64)
+                          for ts, _, c in blocks])
+    codes = np.concatenate([c for *_, c in blocks])
+    return pa.Table.from_pydict({"t_ns": t_first + np.round(idx * (1e9 / fs)).astype(np.int64),
+                                 "p": codes.astype(np.float32) * np.float32(scale)}, schema=S.AUDIO)
+
+
+def _robot_table(rob) -> pa.Table:
+    m = min(len(rob["t_ns"]), len(rob["q_cmd"]), len(rob["pose"]), len(rob["pos_cmd"]))
+    if m == 0:
+        return S.ROBOT.empty_table()
+    q = np.asarray(rob["q"][:m])
+    qc = np.asarray(rob["q_cmd"][:m])
+    pose = np.asarray(rob["pose"][:m])
+    pc = np.asarray(rob["pos_cmd"][:m])
+    cols = {"t_ns": np.asarray(rob["t_ns"][:m], dtype=np.int64)}
+    for i in range(7):
+        cols[f"q{i + 1}"] = q[:, i]
+    for i in range(7):
+        cols[f"q{i + 1}_cmd"] = qc[:, i]
+    for i, c in enumerate(("x", "y", "z", "qx", "qy", "qz", "qw")):
+        cols[c] = pose[:, i]
+    for i, c in enumerate(("x_cmd", "y_cmd", "z_cmd")):
+        cols[c] = pc[:, i]
+    return pa.Table.from_pydict(cols, schema=S.ROBOT)
+
+
+def write_tables(folder: Path, tables: dict[str, pa.Table]) -> list[str]:
+    """Write each table as ``<name>.parquet`` (temporary name, then rename). Returns file names."""
+    names = []
+    for name, table in tables.items():
+        final = Path(folder) / f"{name}.parquet"
+        tmp = final.with_name(f".{final.name}.tmp-{os.getpid()}")
+        row_group = 64 if name == "ir" else 1 << 20
+        pq.write_table(table, tmp, compression="zstd", row_group_size=row_group)
+        os.replace(tmp, final)
+        names.append(final.name)
+    return names
+
+
+def audio_scale(manifest_devices: dict) -> float:
+    """Pa per ADC code of the microphone channel ``p``."""
+    for ch in manifest_devices["daq"]["channels"]:
+        if ch["name"] == "p":
+            return float(ch["scale"])
+    raise KeyError("the DAQ has no microphone channel 'p'")

@@ -1,0 +1,221 @@
+"""The one write path: a writer thread that turns device blocks into MCAP messages.
+
+Lifecycle (after foxglove's ``mcap`` writer): ``start()`` opens the file and the thread, ``add_*``
+enqueue, ``finish()`` drains the queue and writes the summary. It is a context manager, so nothing is
+left to ``__del__``. Chunks are zstd-compressed and closed at least every ``flush_every_s`` of session
+time, so a killed recorder leaves a file that ``acq recover`` reads up to about that much before the end.
+"""
+
+from __future__ import annotations
+
+import json
+import queue
+import threading
+from pathlib import Path
+
+import numpy as np
+from foxglove_schemas_protobuf.JointState_pb2 import JointState
+from foxglove_schemas_protobuf.JointStates_pb2 import JointStates
+from foxglove_schemas_protobuf.Log_pb2 import Log
+from foxglove_schemas_protobuf.Pose_pb2 import Pose
+from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
+from foxglove_schemas_protobuf.Quaternion_pb2 import Quaternion
+from foxglove_schemas_protobuf.RawAudio_pb2 import RawAudio
+from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
+from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
+from mcap.well_known import MessageEncoding
+from mcap.writer import CompressionType, Writer
+from mcap_protobuf.schema import register_schema
+
+from schemas import topics as T
+
+from .devices.base import AnalogChannel, RobotBlock, SpindleBlock, ThermalFrame, TruthBlock
+
+LEVELS = {"debug": Log.DEBUG, "info": Log.INFO, "warning": Log.WARNING, "error": Log.ERROR, "fatal": Log.FATAL}
+JOINT_NAMES = [f"iiwa_joint_{i}" for i in range(1, 8)]
+
+
+class WriterError(RuntimeError):
+    """The writer thread failed (disk full, I/O error); the message says what happened."""
+
+
+class McapSessionWriter:
+    def __init__(self, path: Path, *, chunk_size: int = 1 << 20, flush_every_s: float = 0.5,
+                 queue_blocks: int = 256):
+        self.path = Path(path)
+        self.chunk_size = chunk_size
+        self.flush_every_ns = int(flush_every_s * 1e9)
+        self._queue: queue.Queue = queue.Queue(maxsize=queue_blocks)
+        self._thread: threading.Thread | None = None
+        self._channels: dict[str, int] = {}
+        self.error: BaseException | None = None
+        self.bytes_in = 0
+        self.messages = 0
+        self._last_flush_ns: int | None = None
+        self._last_t_ns = 0
+
+    # lifecycle ---------------------------------------------------------------------------------
+    def start(self) -> "McapSessionWriter":
+        self._fh = open(self.path, "xb", buffering=0)
+        self._mcap = Writer(self._fh, chunk_size=self.chunk_size, compression=CompressionType.ZSTD)
+        self._mcap.start(profile="", library="rl-macro")
+        self._thread = threading.Thread(target=self._run, name="mcap-writer", daemon=True)
+        self._thread.start()
+        return self
+
+    def finish(self) -> None:
+        """Drain, write the summary and close. Raises ``WriterError`` if writing failed."""
+        if self._thread is not None:
+            self._queue.put(None)
+            self._thread.join()
+            self._thread = None
+        if self.error is None:
+            try:
+                self._mcap.finish()
+            except OSError as exc:
+                self.error = exc
+        try:
+            self._fh.close()
+        except OSError as exc:  # close can fail on a full disk too
+            self.error = self.error or exc
+        if self.error is not None:
+            raise WriterError(f"writing {self.path} failed: {self.error}") from self.error
+
+    def __enter__(self) -> "McapSessionWriter":
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.finish()
+
+    @property
+    def file_bytes(self) -> int:
+        try:
+            return self._fh.tell()
+        except (OSError, ValueError):
+            return 0
+
+    # producers -----------------------------------------------------------------------------------
+    def _put(self, item, block: bool = True) -> bool:
+        if self.error is not None:
+            raise WriterError(f"writing {self.path} failed: {self.error}") from self.error
+        try:
+            self._queue.put(item, block=block)
+            return True
+        except queue.Full:
+            return False
+
+    def add_force(self, t_first_ns: int, first_index: int, fs_hz: float, channels: list[AnalogChannel],
+                  codes: np.ndarray, block: bool = True) -> bool:
+        return self._put(("force", t_first_ns, first_index, fs_hz, channels, codes), block)
+
+    def add_audio(self, t_first_ns: int, fs_hz: float, codes: np.ndarray, block: bool = True) -> bool:
+        return self._put(("audio", t_first_ns, fs_hz, codes), block)
+
+    def add_ir(self, frame: ThermalFrame, block: bool = True) -> bool:
+        return self._put(("ir", frame), block)
+
+    def add_robot(self, rb: RobotBlock) -> bool:
+        return self._put(("robot", rb))
+
+    def add_spindle(self, sb: SpindleBlock) -> bool:
+        return self._put(("spindle", sb))
+
+    def add_truth(self, tb: TruthBlock) -> bool:
+        return self._put(("truth", tb))
+
+    def add_event(self, t_ns: int, kind: str, detail: dict | None = None, level: str = "info") -> bool:
+        return self._put(("event", int(t_ns), kind, level, json.dumps(detail or {}, sort_keys=True)))
+
+    # the thread ----------------------------------------------------------------------------------
+    def _channel(self, topic: str, msg_type) -> int:
+        cid = self._channels.get(topic)
+        if cid is None:
+            sid = register_schema(self._mcap, msg_type)
+            cid = self._mcap.register_channel(topic=topic, message_encoding=MessageEncoding.Protobuf,
+                                              schema_id=sid)
+            self._channels[topic] = cid
+        return cid
+
+    def _write(self, topic: str, msg, t_ns: int) -> None:
+        data = msg.SerializeToString()
+        self._mcap.add_message(channel_id=self._channel(topic, type(msg)), log_time=t_ns, publish_time=t_ns,
+                               data=data)
+        self.bytes_in += len(data)
+        self.messages += 1
+        self._last_t_ns = max(self._last_t_ns, t_ns)
+
+    def _run(self) -> None:
+        while True:
+            item = self._queue.get()
+            if item is None:
+                return
+            if self.error is not None:
+                continue  # keep draining so producers never block on a dead writer
+            try:
+                self._handle(item)
+                if self._last_flush_ns is None:
+                    self._last_flush_ns = self._last_t_ns
+                elif self._last_t_ns - self._last_flush_ns >= self.flush_every_ns:
+                    self._mcap.flush()
+                    self._last_flush_ns = self._last_t_ns
+            except OSError as exc:
+                self.error = exc
+
+    def _handle(self, item) -> None:
+        kind = item[0]
+        if kind == "force":
+            _, t0, first, fs, chans, codes = item
+            msg = T.AnalogBlock(timestamp=T.stamp(t0), first_index=int(first), sample_rate=float(fs),
+                                channels=[c.name for c in chans], units=[c.unit for c in chans],
+                                scale=[c.scale for c in chans],
+                                data=np.ascontiguousarray(codes, dtype="<i2").tobytes())
+            self._write(T.TOPIC_FORCE, msg, t0)
+        elif kind == "audio":
+            _, t0, fs, codes = item
+            msg = RawAudio(timestamp=T.stamp(t0), data=np.ascontiguousarray(codes, dtype="<i2").tobytes(),
+                           format="pcm-s16", sample_rate=int(fs), number_of_channels=1)
+            self._write(T.TOPIC_AUDIO, msg, t0)
+        elif kind == "ir":
+            fr: ThermalFrame = item[1]
+            h, w = fr.raw.shape
+            msg = RawImage(timestamp=T.stamp(fr.t_ns), frame_id=f"thermal:{fr.frame_index}", width=w,
+                           height=h, encoding="mono16", step=2 * w,
+                           data=np.ascontiguousarray(fr.raw, dtype="<u2").tobytes())
+            self._write(T.TOPIC_IR, msg, fr.t_ns)
+        elif kind == "robot":
+            rb: RobotBlock = item[1]
+            for i in range(len(rb.t_ns)):
+                t = int(rb.t_ns[i])
+                ts = T.stamp(t)
+                self._write(T.TOPIC_JOINTS, JointStates(timestamp=ts, joints=[
+                    JointState(name=n, position=float(p)) for n, p in zip(JOINT_NAMES, rb.q[i])]), t)
+                self._write(T.TOPIC_JOINTS_CMD, JointStates(timestamp=ts, joints=[
+                    JointState(name=n, position=float(p)) for n, p in zip(JOINT_NAMES, rb.q_cmd[i])]), t)
+                x, y, z = (float(v) for v in rb.tcp_pos[i])
+                qx, qy, qz, qw = (float(v) for v in rb.tcp_quat[i])
+                self._write(T.TOPIC_TCP, PoseInFrame(timestamp=ts, frame_id="iiwa_link_0", pose=Pose(
+                    position=Vector3(x=x, y=y, z=z), orientation=Quaternion(x=qx, y=qy, z=qz, w=qw))), t)
+                cx, cy, cz = (float(v) for v in rb.tcp_pos_cmd[i])
+                self._write(T.TOPIC_TCP_CMD, PoseInFrame(timestamp=ts, frame_id="iiwa_link_0", pose=Pose(
+                    position=Vector3(x=cx, y=cy, z=cz), orientation=Quaternion(x=qx, y=qy, z=qz, w=qw))), t)
+        elif kind == "spindle":
+            sb: SpindleBlock = item[1]
+            for i in range(len(sb.t_ns)):
+                t = int(sb.t_ns[i])
+                self._write(T.TOPIC_SPINDLE, T.SpindleState(timestamp=T.stamp(t), n_cmd=float(sb.n_cmd[i]),
+                                                            n_meas=float(sb.n_meas[i]),
+                                                            fault=bool(sb.fault[i])), t)
+        elif kind == "truth":
+            tb: TruthBlock = item[1]
+            for i in range(len(tb.t_ns)):
+                t = int(tb.t_ns[i])
+                self._write(T.TOPIC_TRUTH, T.TwinTruth(timestamp=T.stamp(t), dT=float(tb.dT[i]),
+                                                       layer=tb.layer[i], hardness=float(tb.hardness[i]),
+                                                       depth_mm=float(tb.depth_mm[i]),
+                                                       cutting=bool(tb.cutting[i])), t)
+        elif kind == "event":
+            _, t, ev_kind, level, detail = item
+            self._write(T.TOPIC_EVENTS, Log(timestamp=T.stamp(t), level=LEVELS.get(level, Log.INFO),
+                                            name=ev_kind, message=detail, file="rl-macro"), t)
+        else:  # pragma: no cover - programming error
+            raise ValueError(f"unknown writer item {kind!r}")
