@@ -1,3 +1,1 @@
 """Acquisition: devices (real and twin), clocks, the recorder (MCAP + Parquet) and the ``acq`` CLI."""
-
-__version__ = "0.1.0"

@@ -66,7 +66,7 @@ def derive_tables(mcap_path: Path, *, daq_t_first_ns: int | None = None, audio_s
     """
     force_blocks, audio_blocks, ir_rows = [], [], []
     rob = defaultdict(list)
-    spin, truth, events = defaultdict(list), defaultdict(list), defaultdict(list)
+    spin, truth, events, tir = defaultdict(list), defaultdict(list), defaultdict(list), defaultdict(list)
     truncated, last_t, n_msgs = False, 0, 0
     for topic, msg, log_time in _read_messages(Path(mcap_path)):
         if topic == "__truncated__":
@@ -103,6 +103,10 @@ def derive_tables(mcap_path: Path, *, daq_t_first_ns: int | None = None, audio_s
             for k in ("dT", "layer", "hardness", "depth_mm", "cutting"):
                 truth[k].append(getattr(msg, k))
             truth["t_ns"].append(T.stamp_ns(msg.timestamp))
+        elif topic == T.TOPIC_TRUTH_IR:
+            tir["t_ns"].append(T.stamp_ns(msg.timestamp))
+            tir["exposure_t_ns"].append(T.stamp_ns(msg.exposure))
+            tir["occluded"].append(msg.occluded)
         elif topic == T.TOPIC_EVENTS:
             events["t_ns"].append(T.stamp_ns(msg.timestamp))
             events["kind"].append(msg.name)
@@ -119,6 +123,8 @@ def derive_tables(mcap_path: Path, *, daq_t_first_ns: int | None = None, audio_s
     tables["events"] = pa.Table.from_pydict({k: events[k] for k in S.EVENTS.names}, schema=S.EVENTS)
     if truth["t_ns"]:
         tables["truth"] = pa.Table.from_pydict({k: truth[k] for k in S.TRUTH.names}, schema=S.TRUTH)
+    if tir["t_ns"]:
+        tables["truth_ir"] = pa.Table.from_pydict({k: tir[k] for k in S.TRUTH_IR.names}, schema=S.TRUTH_IR)
     counts = {k: v.num_rows for k, v in tables.items()}
     return Derived(tables=tables, last_t_ns=last_t, truncated=truncated, messages=n_msgs, counts=counts)
 

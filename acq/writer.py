@@ -29,7 +29,7 @@ from mcap_protobuf.schema import register_schema
 
 from schemas import topics as T
 
-from .devices.base import AnalogChannel, RobotBlock, SpindleBlock, ThermalFrame, TruthBlock
+from .devices.base import AnalogChannel, FrameTruth, RobotBlock, SpindleBlock, ThermalFrame, TruthBlock
 
 LEVELS = {"debug": Log.DEBUG, "info": Log.INFO, "warning": Log.WARNING, "error": Log.ERROR, "fatal": Log.FATAL}
 JOINT_NAMES = [f"iiwa_joint_{i}" for i in range(1, 8)]
@@ -56,7 +56,7 @@ class McapSessionWriter:
 
     # lifecycle ---------------------------------------------------------------------------------
     def start(self) -> "McapSessionWriter":
-        self._fh = open(self.path, "xb", buffering=0)
+        self._fh = open(self.path, "xb")  # buffered: the mcap writer needs it; flush() pushes chunks out
         self._mcap = Writer(self._fh, chunk_size=self.chunk_size, compression=CompressionType.ZSTD)
         self._mcap.start(profile="", library="rl-macro")
         self._thread = threading.Thread(target=self._run, name="mcap-writer", daemon=True)
@@ -122,6 +122,9 @@ class McapSessionWriter:
 
     def add_truth(self, tb: TruthBlock) -> bool:
         return self._put(("truth", tb))
+
+    def add_frame_truth(self, ft: FrameTruth) -> bool:
+        return self._put(("frame_truth", ft))
 
     def add_event(self, t_ns: int, kind: str, detail: dict | None = None, level: str = "info") -> bool:
         return self._put(("event", int(t_ns), kind, level, json.dumps(detail or {}, sort_keys=True)))
@@ -213,6 +216,10 @@ class McapSessionWriter:
                                                        layer=tb.layer[i], hardness=float(tb.hardness[i]),
                                                        depth_mm=float(tb.depth_mm[i]),
                                                        cutting=bool(tb.cutting[i])), t)
+        elif kind == "frame_truth":
+            ft: FrameTruth = item[1]
+            self._write(T.TOPIC_TRUTH_IR, T.TwinFrameTruth(timestamp=T.stamp(ft.t_ns), exposure=T.stamp(ft.exposure_t_ns),
+                                                           occluded=bool(ft.occluded)), ft.t_ns)
         elif kind == "event":
             _, t, ev_kind, level, detail = item
             self._write(T.TOPIC_EVENTS, Log(timestamp=T.stamp(t), level=LEVELS.get(level, Log.INFO),

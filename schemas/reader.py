@@ -73,6 +73,11 @@ class Session:
         return self._read("truth") if self.table_path("truth").exists() else None
 
     @cached_property
+    def truth_ir(self) -> pl.DataFrame | None:
+        """Twin only: per IR frame, its true exposure time and whether irrigation occluded it."""
+        return self._read("truth_ir") if self.table_path("truth_ir").exists() else None
+
+    @cached_property
     def _ir_file(self) -> pq.ParquetFile:
         return pq.ParquetFile(self.table_path("ir"))
 
@@ -135,7 +140,8 @@ def open_session(path: str | Path, *, verify_hashes: bool = False) -> Session:
     if manifest.status == "recording":
         raise SessionFormatError(
             f"{path}: the session was not stopped cleanly (status 'recording'); run `acq recover {path}`")
-    for name in REQUIRED_TABLES + (("truth",) if (path / "truth.parquet").exists() else ()):
+    optional = tuple(n for n in ("truth", "truth_ir") if (path / f"{n}.parquet").exists())
+    for name in REQUIRED_TABLES + optional:
         tp = path / f"{name}.parquet"
         if not tp.is_file():
             raise SessionFormatError(f"{path}: missing stream table {tp.name}")

@@ -61,6 +61,14 @@ TRUTH = pa.schema(
     ]
 )
 
+TRUTH_IR = pa.schema(
+    [
+        _f("t_ns", pa.int64(), "ns", "the frame's recorded time (joins ir.parquet)"),
+        _f("exposure_t_ns", pa.int64(), "ns", "true exposure time of the frame"),
+        _f("occluded", pa.bool_(), "", "irrigation covers the tool region in this frame"),
+    ]
+)
+
 TABLES: dict[str, pa.Schema] = {
     "force": FORCE,
     "audio": AUDIO,
@@ -69,6 +77,7 @@ TABLES: dict[str, pa.Schema] = {
     "spindle": SPINDLE,
     "events": EVENTS,
     "truth": TRUTH,
+    "truth_ir": TRUTH_IR,
 }
 """Table name -> Arrow schema; the file is ``<name>.parquet`` in the session folder."""
 

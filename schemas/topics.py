@@ -21,6 +21,7 @@ TOPIC_TCP_CMD = "/robot/tcp_pose_cmd"
 TOPIC_SPINDLE = "/spindle/state"
 TOPIC_EVENTS = "/events"
 TOPIC_TRUTH = "/twin/truth"
+TOPIC_TRUTH_IR = "/twin/ir_truth"
 
 SCHEMA_NAMES: dict[str, str] = {
     TOPIC_FORCE: "rlmacro.AnalogBlock",
@@ -33,6 +34,7 @@ SCHEMA_NAMES: dict[str, str] = {
     TOPIC_SPINDLE: "rlmacro.SpindleState",
     TOPIC_EVENTS: "foxglove.Log",
     TOPIC_TRUTH: "rlmacro.TwinTruth",
+    TOPIC_TRUTH_IR: "rlmacro.TwinFrameTruth",
 }
 
 _T = descriptor_pb2.FieldDescriptorProto
@@ -76,6 +78,11 @@ def _build_pool() -> descriptor_pool.DescriptorPool:
         ("depth_mm", _T.TYPE_DOUBLE, opt, None),
         ("cutting", _T.TYPE_BOOL, opt, None),
     ])
+    msg("TwinFrameTruth", [
+        ("timestamp", _T.TYPE_MESSAGE, opt, ".google.protobuf.Timestamp"),  # the frame's recorded time
+        ("exposure", _T.TYPE_MESSAGE, opt, ".google.protobuf.Timestamp"),  # its true exposure time
+        ("occluded", _T.TYPE_BOOL, opt, None),
+    ])
     pool.Add(f)
     return pool
 
@@ -84,6 +91,7 @@ _POOL = _build_pool()
 AnalogBlock = message_factory.GetMessageClass(_POOL.FindMessageTypeByName("rlmacro.AnalogBlock"))
 SpindleState = message_factory.GetMessageClass(_POOL.FindMessageTypeByName("rlmacro.SpindleState"))
 TwinTruth = message_factory.GetMessageClass(_POOL.FindMessageTypeByName("rlmacro.TwinTruth"))
+TwinFrameTruth = message_factory.GetMessageClass(_POOL.FindMessageTypeByName("rlmacro.TwinFrameTruth"))
 
 
 def stamp(t_ns: int) -> timestamp_pb2.Timestamp:

@@ -82,6 +82,13 @@ class TruthBlock:
 
 
 @dataclass
+class FrameTruth:
+    t_ns: int  # the frame's recorded time
+    exposure_t_ns: int
+    occluded: bool
+
+
+@dataclass
 class Counters:
     drops: int = 0
     gaps: int = 0

@@ -1,0 +1,94 @@
+"""``acq campaign``: the paper's 60-setting grid per specimen, as fast as the twin allows, resumable."""
+
+from __future__ import annotations
+
+import json
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+from schemas import SessionFormatError, load_manifest, write_json_atomic
+from schemas.rig import paper_grid
+
+from .recorder import RecordConfig, UsageError, record
+
+
+@dataclass(frozen=True)
+class CampaignConfig:
+    out: Path
+    specimens: tuple[str, ...] = ("rib-01", "rib-02", "rib-03")
+    grid: str = "paper"
+    seed: int = 0
+    workers: int = 1
+    duration_s: float | None = None
+
+
+def session_id_for(specimen: str, v_f: float, n: float, a_p: float, seed: int) -> str:
+    return f"{specimen}_line_vf{v_f:g}_n{n:g}_ap{a_p:g}_s{seed}"
+
+
+def plan(cfg: CampaignConfig) -> list[RecordConfig]:
+    if cfg.grid != "paper":
+        raise UsageError(f"unknown grid {cfg.grid!r} (available: paper)")
+    runs = []
+    for k, spec in enumerate(cfg.specimens):
+        for i, (v, n, a) in enumerate(paper_grid()):
+            seed = cfg.seed + 1000 * k + i
+            runs.append(RecordConfig(out=Path(cfg.out), specimen=spec, v_f=v, n=n, a_p=a, seed=seed,
+                                     duration_s=cfg.duration_s, session_id=session_id_for(spec, v, n, a, seed)))
+    return runs
+
+
+def is_done(folder: Path) -> bool:
+    try:
+        return load_manifest(folder).status == "complete"
+    except SessionFormatError:
+        return False
+
+
+def _one(rc: RecordConfig) -> tuple[str, str]:
+    res = record(rc)
+    return rc.session_id, res.manifest.status if res.error is None else f"failed: {res.error}"
+
+
+def run_campaign(cfg: CampaignConfig, on_done: Callable[[str, str], None] | None = None) -> dict[str, str]:
+    """Record every planned session that is not already complete. Returns session id -> status."""
+    runs = plan(cfg)
+    for rc in runs:  # validate everything before recording anything
+        from .recorder import make_rig, validate_config
+
+        validate_config(rc)
+        make_rig(rc)
+    Path(cfg.out).mkdir(parents=True, exist_ok=True)
+    results: dict[str, str] = {}
+    todo = []
+    for rc in runs:
+        if is_done(Path(cfg.out) / rc.session_id):
+            results[rc.session_id] = "complete (kept)"
+            if on_done:
+                on_done(rc.session_id, results[rc.session_id])
+        else:  # an unfinished leftover from an interrupted campaign is recorded again
+            todo.append(RecordConfig(**{**rc.__dict__, "overwrite": True}))
+    if cfg.workers <= 1:
+        for rc in todo:
+            sid, status = _one(rc)
+            results[sid] = status
+            if on_done:
+                on_done(sid, status)
+    else:
+        with ProcessPoolExecutor(max_workers=cfg.workers) as pool:
+            futs = [pool.submit(_one, rc) for rc in todo]
+            for fut in as_completed(futs):
+                sid, status = fut.result()
+                results[sid] = status
+                if on_done:
+                    on_done(sid, status)
+    write_json_atomic(Path(cfg.out) / "campaign.json",
+                      {"grid": cfg.grid, "specimens": list(cfg.specimens), "seed": cfg.seed,
+                       "sessions": {k: results[k] for k in sorted(results)}})
+    return results
+
+
+def load_campaign(path: Path) -> dict:
+    return json.loads((Path(path) / "campaign.json").read_text())

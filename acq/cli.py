@@ -1,0 +1,231 @@
+"""``acq``: record, inspect and repair sessions. Exit codes: 0 ok, 1 data fault, 2 bad usage."""
+
+from __future__ import annotations
+
+import csv
+import json
+import sys
+from pathlib import Path
+
+import click
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from schemas import SessionFormatError
+
+from .recorder import RecordConfig, ScheduleStep, UsageError, record
+
+err = Console(stderr=True, soft_wrap=True)
+out = Console()
+
+
+def fail(message: str, code: int) -> None:
+    click.echo(f"error: {message}", err=True)  # one unwrapped line, for people and scripts
+    sys.exit(code)
+
+
+def read_schedule(path: Path) -> tuple[ScheduleStep, ...]:
+    """A schedule file: CSV with header ``t_s,v_f,n,a_p`` or a JSON list of such objects."""
+    try:
+        text = Path(path).read_text()
+    except OSError as exc:
+        raise UsageError(f"schedule {path}: {exc.strerror}") from None
+    try:
+        rows = json.loads(text) if text.lstrip().startswith("[") else list(csv.DictReader(text.splitlines()))
+        return tuple(ScheduleStep(float(r["t_s"]), float(r["v_f"]), float(r["n"]), float(r["a_p"])) for r in rows)
+    except (KeyError, ValueError, TypeError, json.JSONDecodeError) as exc:
+        raise UsageError(f"schedule {path}: each row needs numeric t_s, v_f, n, a_p ({exc})") from None
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+def main() -> None:
+    """Record synchronized force, sound, IR, robot and spindle streams into sessions.
+
+    \b
+    Example:
+      acq record --specimen rib-01 --vf 3 --n 20000 --ap 1.0 --duration 20 --out data/sessions
+    """
+
+
+@main.command("record")
+@click.option("--rig", default="twin", show_default=True, help="Rig: 'twin' (the digital twin).")
+@click.option("--specimen", default="rib-01", show_default=True, help="Specimen id (rib-* or skull-*).")
+@click.option("--protocol", default="line", show_default=True, help="Cutting protocol.")
+@click.option("--vf", "v_f", type=float, default=3.0, show_default=True, help="Feed rate [mm/s].")
+@click.option("--n", "n", type=float, default=20000.0, show_default=True, help="Spindle speed [rpm].")
+@click.option("--ap", "a_p", type=float, default=1.0, show_default=True, help="Depth of cut [mm].")
+@click.option("--duration", type=float, default=None, help="Seconds to record [default: the protocol's length].")
+@click.option("--seed", type=int, default=0, show_default=True, help="Twin seed (sensor noise, micro-variation).")
+@click.option("--realtime", is_flag=True, help="Pace by the wall clock instead of running as fast as possible.")
+@click.option("--schedule", type=click.Path(path_type=Path), default=None,
+              help="CSV/JSON of action steps (t_s, v_f, n, a_p) applied during the run.")
+@click.option("--session-id", default=None, help="Folder name [default: from the settings and the time].")
+@click.option("--out", type=click.Path(path_type=Path), default=Path("data/sessions"), show_default=True)
+@click.option("--overwrite", is_flag=True, help="Replace an existing session folder of the same id.")
+@click.option("--quiet", is_flag=True, help="No progress display.")
+def record_cmd(rig, specimen, protocol, v_f, n, a_p, duration, seed, realtime, schedule, session_id, out,
+               overwrite, quiet):
+    """Record one session and print its folder.
+
+    \b
+    Examples:
+      acq record --specimen rib-01 --vf 3 --n 20000 --ap 1.0 --duration 20 --out data/sessions
+      acq record --specimen rib-02 --schedule steps.csv --realtime --out data/sessions
+    """
+    try:
+        steps = read_schedule(schedule) if schedule else ()
+        cfg = RecordConfig(out=out, specimen=specimen, rig=rig, protocol=protocol, v_f=v_f, n=n, a_p=a_p,
+                           duration_s=duration, seed=seed, realtime=realtime, schedule=steps,
+                           session_id=session_id, overwrite=overwrite)
+        if quiet:
+            result = record(cfg)
+        else:
+            with Progress(TextColumn("[bold]recording"), BarColumn(), TextColumn("{task.description}"),
+                          TimeElapsedColumn(), console=err, transient=True) as bar:
+                task = bar.add_task("", total=1.0)
+
+                def show(p):
+                    bar.update(task, completed=p.elapsed_s / max(p.duration_s, 1e-9),
+                               description=f"{p.elapsed_s:6.1f}/{p.duration_s:.1f} s  {p.samples:,} samples  "
+                                           f"{p.drops} drops  {p.mb_written:.1f} MB")
+
+                result = record(cfg, progress=show)
+    except UsageError as exc:
+        fail(str(exc), 2)
+    m = result.manifest
+    if result.error:
+        fail(f"{result.error} (session kept at {result.path}; run `acq recover {result.path}`)", 1)
+    c = m.counters["samples"]
+    err.print(f"{m.status}: {m.duration_s:.2f} s, force {c.get('force', 0):,} samples, IR {c.get('ir', 0)} frames, "
+              f"robot {c.get('robot', 0)} states, drops {sum(m.counters['drops'].values())}", highlight=False)
+    click.echo(str(result.path))
+    if result.stopped_early:
+        sys.exit(1)
+
+
+@main.command("campaign")
+@click.option("--grid", default="paper", show_default=True, help="Settings grid: 'paper' (60 settings).")
+@click.option("--specimens", default="rib-01,rib-02,rib-03", show_default=True, help="Comma-separated ids.")
+@click.option("--out", type=click.Path(path_type=Path), required=True)
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--workers", type=int, default=1, show_default=True, help="Parallel recorder processes.")
+@click.option("--duration", type=float, default=None, help="Seconds per run [default: each protocol's length].")
+def campaign_cmd(grid, specimens, out, seed, workers, duration):
+    """Record the paper's grid on every specimen; already complete sessions are kept (resumable).
+
+    \b
+    Example:
+      acq campaign --grid paper --specimens rib-01,rib-02,rib-03 --out data/sessions --workers 2
+    """
+    from .campaign import CampaignConfig, plan, run_campaign
+
+    cfg = CampaignConfig(out=out, specimens=tuple(s.strip() for s in specimens.split(",") if s.strip()),
+                         grid=grid, seed=seed, workers=max(1, workers), duration_s=duration)
+    try:
+        total = len(plan(cfg))
+        with Progress(TextColumn("[bold]campaign"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
+                      TextColumn("{task.description}"), TimeElapsedColumn(), console=err) as bar:
+            task = bar.add_task("", total=total)
+            results = run_campaign(cfg, lambda sid, st: bar.update(task, advance=1, description=sid))
+    except UsageError as exc:
+        fail(str(exc), 2)
+    failed = {k: v for k, v in results.items() if not v.startswith("complete")}
+    err.print(f"{len(results) - len(failed)} of {len(results)} sessions complete in {out}")
+    for k, v in failed.items():
+        err.print(f"  {k}: {v}", highlight=False)
+    sys.exit(1 if failed else 0)
+
+
+@main.command("info")
+@click.argument("session", type=click.Path(path_type=Path))
+@click.option("--json", "as_json", is_flag=True, help="Machine-readable output.")
+def info_cmd(session, as_json):
+    """Streams, rates, duration, drops and gaps of a session.
+
+    \b
+    Example:
+      acq info data/sessions/rib-01_line_vf3_n20000_ap1_s0_20261215T101500
+    """
+    from .inspect import format_json, session_info
+
+    try:
+        info = session_info(session)
+    except SessionFormatError as exc:
+        fail(str(exc), 1)
+    if as_json:
+        click.echo(format_json(info))
+        return
+    out.print(f"[bold]{info['session_id']}[/]  status {info['status']}  specimen {info['specimen']}  "
+              f"{info['duration_s']} s  raw.mcap {info['mcap_mb']} MB")
+    p = info["protocol"]
+    out.print(f"protocol {p['name']}: v_f {p['v_f']} mm/s, n {p['n']:g} rpm, a_p {p['a_p']} mm, "
+              f"{len(p.get('schedule', []))} scheduled steps")
+    t = Table("stream", "rows", "rate [Hz]", "span [s]", "MB", "drops", "gaps")
+    fam = {"force": "daq", "audio": "daq", "ir": "thermal_camera", "robot": "robot", "spindle": "spindle"}
+    for name, s in info["streams"].items():
+        t.add_row(name, f"{s['rows']:,}", f"{s['rate_hz']:g}", f"{s['span_s']:g}", f"{s['mb']:g}",
+                  str(info["drops"].get(fam.get(name, ""), "")), str(info["gaps"].get(fam.get(name, ""), "")))
+    out.print(t)
+
+
+@main.command("check")
+@click.argument("session", type=click.Path(path_type=Path))
+def check_cmd(session):
+    """Validate a session; exit 1 naming the first fault.
+
+    \b
+    Example:
+      acq check data/sessions/rib-01_line_vf3_n20000_ap1_s0_20261215T101500
+    """
+    from .inspect import check_session
+
+    rep = check_session(session)
+    for c in rep.checks:
+        err.print(f"[green]ok[/] {c}", highlight=False)
+    if not rep.ok:
+        for f in rep.faults:
+            err.print(f"[red]fault[/] {f}", highlight=False)
+        fail(rep.faults[0], 1)
+    click.echo(f"{session}: ok")
+
+
+@main.command("recover")
+@click.argument("session", type=click.Path(path_type=Path))
+def recover_cmd(session):
+    """Rebuild a session whose recorder was killed or hit an I/O error (from what raw.mcap holds).
+
+    \b
+    Example:
+      acq recover data/sessions/rib-01_line_vf3_n20000_ap1_s0_20261215T101500
+    """
+    from .inspect import recover_session
+
+    try:
+        res = recover_session(session)
+    except SessionFormatError as exc:
+        fail(str(exc), 1)
+    m = res.manifest
+    err.print(f"recovered {m.session_id}: {m.duration_s:.2f} s, {res.derived_counts}", highlight=False)
+    click.echo(str(res.path))
+
+
+@main.command("twin-report")
+@click.option("--out", type=click.Path(path_type=Path), default=Path("reports/twin_grid.png"), show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True)
+def twin_report_cmd(out, seed):
+    """Steady F_rms and temperature rise of the twin over the paper's 60-setting grid, with a plot.
+
+    \b
+    Example:
+      acq twin-report --out reports/twin_grid.png
+    """
+    from .twin_report import twin_report
+
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
+    twin_report(Path(out), seed=seed)
+    click.echo(str(out))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,211 @@
+"""Twin backends: every device family served by one shared ``twin.TwinPlant``.
+
+The plant produces all streams of a tick at once; ``TwinHub.poll`` advances it to the session time
+and hands each device its part, so all twin devices stay sample-synchronous. The DAQ sees volts on
+the NI-9220's 16-bit grid and reports ADC codes, as the real module does.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from twin import LineProtocol, TwinPlant, specimen_from_id
+from twin import TwinRig as TwinRigParams
+
+from ..devices.base import (AnalogBlock, AnalogChannel, DaqDevice, Device, FrameTruth, RobotBlock, RobotState, Spindle,
+                            SpindleBlock, ThermalCamera, ThermalFrame, TruthBlock)
+from ..rig import Rig
+
+LAYER_NAMES = {0: "air", 1: "cortical", 2: "cancellous", 3: "diploe"}
+CONFIGURED_CAMERA_LATENCY_S = 0.050
+"""The latency the lab enters for the camera (a nominal figure); the twin's true latency differs, and
+labeling estimates the remainder against the force onset."""
+
+
+class TwinHub:
+    """Owns the plant and its protocol driver; devices pull their buffered data from it."""
+
+    def __init__(self, specimen_id: str, seed: int, params: TwinRigParams, driver: LineProtocol):
+        self.specimen = specimen_from_id(specimen_id)
+        self.params = params
+        self.plant = TwinPlant(self.specimen, seed=seed, rig=params)
+        self.driver = driver
+        self.t0_ns: int | None = None
+        self.buffers: dict[str, list] = {k: [] for k in ("daq", "ir", "robot", "spindle", "truth")}
+        self.frame_truth: list[FrameTruth] = []  # filled by the camera as it timestamps frames
+
+    def start(self, t0_ns: int) -> None:
+        if self.t0_ns is None:
+            self.t0_ns = int(t0_ns)
+
+    def poll(self, t_ns: int) -> None:
+        if self.t0_ns is None:
+            return
+        b = self.plant.advance_to((t_ns - self.t0_ns) / 1e9, controller=self.driver)
+        t0 = self.t0_ns
+        if len(b.daq_volts):
+            self.buffers["daq"].append((int(b.daq_first_index), b.daq_volts))
+        for t_s, raw, t_exp, occl in zip(b.ir_t_s, b.ir_raw, b.ir_exposure_t_s, b.ir_occluded):
+            self.buffers["ir"].append((t0 + int(round(t_s * 1e9)), raw, t0 + int(round(t_exp * 1e9)), bool(occl)))
+        if len(b.robot_t_s):
+            self.buffers["robot"].append(RobotBlock(_ns(t0, b.robot_t_s), b.q, b.q_cmd, b.tcp_pos, b.tcp_quat,
+                                                    b.tcp_pos_cmd))
+        if len(b.spindle_t_s):
+            self.buffers["spindle"].append(SpindleBlock(_ns(t0, b.spindle_t_s), b.n_cmd, b.n_meas,
+                                                        np.zeros(len(b.spindle_t_s), bool)))
+        if len(b.truth_t_s):
+            self.buffers["truth"].append(TruthBlock(_ns(t0, b.truth_t_s), b.dT,
+                                                    [LAYER_NAMES.get(int(v), "unknown") for v in b.layer],
+                                                    b.hardness, b.depth_mm, b.cutting))
+
+    def take(self, kind: str) -> list:
+        out, self.buffers[kind] = self.buffers[kind], []
+        return out
+
+
+def _ns(t0: int, t_s: np.ndarray) -> np.ndarray:
+    return t0 + np.round(np.asarray(t_s) * 1e9).astype(np.int64)
+
+
+class TwinDaq(DaqDevice):
+    def __init__(self, hub: TwinHub):
+        super().__init__()
+        self.hub = hub
+        p = hub.params
+        self.fs_hz = float(p.daq_fs_hz)
+        self._lsb = p.lsb_v
+        vpu = p.channel_scale()
+        self.channels = tuple(
+            AnalogChannel(name, f"cDAQ1Mod1/{phys}", unit, self._lsb / v, float(v))
+            for name, phys, unit, v in zip(p.daq_channels, p.daq_physical_channels, p.daq_units, vpu))
+        self._expected = 0
+
+    def start(self, clock) -> None:
+        super().start(clock)
+        self.hub.start(clock.now_ns())
+        self.t_first_ns = self.hub.t0_ns
+
+    def describe(self) -> dict[str, Any]:
+        return {"backend": "twin", "model": "NI-9220 (twin)", "fs_hz": self.fs_hz, "bits": 16, "range_v": 10.0,
+                "channels": [c.to_dict() for c in self.channels]}
+
+    def read(self) -> list[AnalogBlock]:
+        out = []
+        for first, volts in self.hub.take("daq"):
+            if first != self._expected:
+                self.counters.gaps += 1
+                self.counters.events.append(("gap", "warning", {"stream": "daq", "expected_index": self._expected,
+                                                                "got_index": first}))
+            codes = np.clip(np.rint(volts / self._lsb), -32768, 32767).astype(np.int16)
+            out.append(AnalogBlock(first, codes))
+            self._expected = first + len(codes)
+        return out
+
+
+class TwinCamera(ThermalCamera):
+    def __init__(self, hub: TwinHub, configured_latency_s: float = CONFIGURED_CAMERA_LATENCY_S):
+        super().__init__()
+        self.hub = hub
+        p = hub.params
+        self.width, self.height, self.fps = p.ir_width, p.ir_height, p.ir_fps
+        self.latency_ns = int(round(configured_latency_s * 1e9))
+        self._k = 0
+
+    def describe(self) -> dict[str, Any]:
+        p = self.hub.params
+        cal = {"fx": p.ir_fx_px, "fy": p.ir_fy_px, "cx": p.ir_cx_px, "cy": p.ir_cy_px,
+               "world_to_camera": [list(r) for r in p.ir_world_to_camera], "emissivity": p.ir_emissivity,
+               "reflected_temp_k": p.ir_reflected_temp_k, "raw_per_kelvin": 64,
+               "latency_s": self.latency_ns / 1e9}
+        return {"backend": "twin", "model": "InfiRay T3Pro (twin)", "width": self.width, "height": self.height,
+                "fps": self.fps, "layout": "raw16", "calibration": cal}
+
+    def read(self) -> list[ThermalFrame]:
+        out = []
+        for t_arrival, raw, t_exposure, occluded in self.hub.take("ir"):
+            t_ns = t_arrival - self.latency_ns
+            out.append(ThermalFrame(t_ns, self._k, raw))
+            self.hub.frame_truth.append(FrameTruth(t_ns, t_exposure, occluded))
+            self._k += 1
+        return out
+
+
+class TwinRobot(RobotState):
+    def __init__(self, hub: TwinHub):
+        super().__init__()
+        self.hub = hub
+        self.rate_hz = hub.params.robot_rate_hz
+
+    def describe(self) -> dict[str, Any]:
+        return {"backend": "twin", "model": "KUKA LBR iiwa 14 R820 (twin)", "rate_hz": self.rate_hz,
+                "urdf": "data/robots/iiwa14.urdf", "tool": {"cutter_radius_mm": self.hub.params.cutter_radius_mm}}
+
+    def read(self) -> list[RobotBlock]:
+        return self.hub.take("robot")
+
+
+class TwinSpindle(Spindle):
+    def __init__(self, hub: TwinHub):
+        super().__init__()
+        self.hub = hub
+        self.rate_hz = hub.params.spindle_rate_hz
+
+    def set_speed(self, n_rpm: float) -> None:
+        self.hub.driver.set_action(n=n_rpm)
+
+    def describe(self) -> dict[str, Any]:
+        return {"backend": "twin", "model": "Nakanishi NR3060 via Beckhoff I/O (twin)", "rate_hz": self.rate_hz}
+
+    def read(self) -> list[SpindleBlock]:
+        return self.hub.take("spindle")
+
+
+class TwinTruth(Device):
+    family = "truth"
+
+    def __init__(self, hub: TwinHub):
+        super().__init__()
+        self.hub = hub
+
+    def describe(self) -> dict[str, Any]:
+        return {"backend": "twin", "fields": ["dT", "layer", "hardness", "depth_mm", "cutting"]}
+
+    def read(self) -> list[TruthBlock]:
+        return self.hub.take("truth")
+
+    def read_frames(self) -> list[FrameTruth]:
+        out, self.hub.frame_truth = self.hub.frame_truth, []
+        return out
+
+
+class TwinRig(Rig):
+    """The digital twin as a rig: the embedded default of every command."""
+
+    name = "twin"
+
+    def __init__(self, specimen_id: str, *, seed: int = 0, v_f: float = 3.0, n: float = 20000.0, a_p: float = 1.0,
+                 protocol: str = "line", params: TwinRigParams | None = None):
+        if protocol != "line":
+            raise ValueError(f"the twin rig records protocol 'line' only, got {protocol!r}")
+        params = params or TwinRigParams()
+        self.driver = LineProtocol(v_f=v_f, n=n, a_p=a_p)
+        self.hub = TwinHub(specimen_id, seed, params, self.driver)
+        self.daq, self.camera = TwinDaq(self.hub), TwinCamera(self.hub)
+        self.robot, self.spindle, self.truth = TwinRobot(self.hub), TwinSpindle(self.hub), TwinTruth(self.hub)
+
+    def poll(self, t_ns: int) -> None:
+        self.hub.poll(t_ns)
+
+    def apply_action(self, v_f: float, n: float, a_p: float) -> None:
+        self.driver.set_action(v_f=v_f, n=n, a_p=a_p)
+
+    def protocol_duration_s(self) -> float:
+        return float(self.driver.default_duration_s(self.hub.specimen))
+
+    def describe(self) -> dict[str, Any]:
+        s = self.hub.specimen
+        return {"name": self.name, "twin": self.hub.params.to_dict(),
+                "specimen": {"id": getattr(s, "specimen_id", None) or getattr(s, "id", None),
+                             "kind": getattr(s, "kind", None)}}

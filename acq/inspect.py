@@ -1,0 +1,153 @@
+"""``acq info``, ``acq check`` and ``acq recover``: look at, validate and repair a session."""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+from mcap.exceptions import McapError
+from mcap.records import Channel, Message, Schema
+from mcap.stream_reader import StreamReader
+from mcap.writer import CompressionType, Writer
+
+from schemas import SessionFormatError, load_manifest, open_session, sha256_file
+from schemas.manifest import MANIFEST_NAME
+
+from .recorder import MCAP_NAME, RecordResult, finalise_session
+
+
+def session_info(path: Path) -> dict:
+    """Streams, rates, duration, drops and gaps of a session."""
+    s = open_session(path)
+    m = s.manifest
+    duration = m.duration_s or 0.0
+    streams = {}
+    for name in ("force", "audio", "ir", "robot", "spindle", "events", "truth"):
+        tp = s.table_path(name)
+        if not tp.exists():
+            continue
+        rows = pq.ParquetFile(tp).metadata.num_rows
+        t = pq.read_table(tp, columns=["t_ns"]).column("t_ns").to_numpy()
+        span = (t[-1] - t[0]) / 1e9 if len(t) > 1 else 0.0
+        rate = (len(t) - 1) / span if span > 0 else 0.0
+        streams[name] = {"rows": rows, "rate_hz": round(rate, 3), "span_s": round(span, 3),
+                         "mb": round(tp.stat().st_size / 1e6, 3)}
+    gaps = int(s.events.filter(s.events["kind"] == "gap").height)
+    return {"session_id": m.session_id, "status": m.status, "specimen": m.specimen["id"], "rig": m.rig.get("name"),
+            "protocol": m.protocol, "duration_s": round(duration, 3), "streams": streams,
+            "drops": m.counters.get("drops", {}), "gaps": m.counters.get("gaps", {}), "gap_events": gaps,
+            "mcap_mb": round((s.path / MCAP_NAME).stat().st_size / 1e6, 3)}
+
+
+@dataclass
+class CheckReport:
+    ok: bool
+    faults: list[str]
+    checks: list[str]
+
+
+def check_session(path: Path) -> CheckReport:
+    """Validate a session: manifest, schemas, hashes, timestamps, sample counts, MCAP readability."""
+    faults: list[str] = []
+    checks: list[str] = []
+    try:
+        s = open_session(path, verify_hashes=True)
+    except SessionFormatError as exc:
+        return CheckReport(False, [str(exc)], checks)
+    checks.append("manifest, table schemas and SHA-256 of every file")
+    m = s.manifest
+    for name in ("force", "audio", "ir", "robot", "spindle", "truth"):
+        tp = s.table_path(name)
+        if not tp.exists():
+            continue
+        t = pq.read_table(tp, columns=["t_ns"]).column("t_ns").to_numpy()
+        if len(t) == 0:
+            faults.append(f"{tp.name}: no rows")
+            continue
+        d = np.diff(t)
+        if len(d) and d.min() <= 0:
+            k = int(np.argmin(d))
+            faults.append(f"{tp.name}: timestamps not strictly increasing at row {k + 1}")
+    checks.append("timestamps strictly increase in every stream")
+    if m.status == "complete" and m.duration_s:
+        fs = float(m.devices["daq"]["fs_hz"])
+        n_force = len(s.force)
+        expected = int(round(m.duration_s * fs))
+        gaps = sum(m.counters.get("gaps", {}).values())
+        if gaps == 0 and abs(n_force - expected) > 1:
+            faults.append(f"force.parquet: {n_force} samples, expected {expected} (rate x duration)")
+        if len(s.audio) != n_force:
+            faults.append(f"audio.parquet: {len(s.audio)} samples but force has {n_force}")
+        checks.append("DAQ sample count equals rate x duration")
+    try:
+        from mcap.reader import make_reader
+
+        with open(s.path / MCAP_NAME, "rb") as fh:
+            summary = make_reader(fh).get_summary()
+        if summary is None or summary.statistics is None:
+            faults.append(f"{MCAP_NAME}: no summary section (recorder did not finish; run acq recover)")
+        checks.append("raw.mcap opens with the official mcap reader")
+    except Exception as exc:  # noqa: BLE001 - any reader failure is a fault to report
+        faults.append(f"{MCAP_NAME}: {exc}")
+    return CheckReport(not faults, faults, checks)
+
+
+def recover_session(path: Path) -> RecordResult:
+    """Rebuild the tables and the manifest of a session whose recorder was killed or failed."""
+    path = Path(path)
+    if not (path / MANIFEST_NAME).is_file():
+        raise SessionFormatError(f"{path}: no {MANIFEST_NAME} (not a session folder)")
+    if not (path / MCAP_NAME).is_file():
+        raise SessionFormatError(f"{path}: no {MCAP_NAME} to recover from")
+    manifest = load_manifest(path)
+    if manifest.status == "complete":
+        stored = manifest.files.get(MCAP_NAME, {}).get("sha256")
+        if stored == sha256_file(path / MCAP_NAME):
+            raise SessionFormatError(f"{path}: session is complete; nothing to recover")
+    partial = path / "raw.partial.mcap"
+    if not partial.exists():
+        os.replace(path / MCAP_NAME, partial)  # keep what the recorder wrote, untouched
+    kept, lost_bytes = rewrite_mcap(partial, path / MCAP_NAME)
+    manifest.notes.append(f"recovered from status {manifest.status!r}: {kept} messages kept, "
+                          f"{lost_bytes} bytes of an unfinished tail dropped (original kept as {partial.name})")
+    return finalise_session(path, manifest, status="recovered")
+
+
+def rewrite_mcap(src: Path, dst: Path) -> tuple[int, int]:
+    """Copy every readable record of ``src`` into a complete, indexed MCAP at ``dst``.
+
+    Returns (messages kept, bytes of ``src`` after the last whole record that was read)."""
+    tmp = dst.with_name(f".{dst.name}.tmp-{os.getpid()}")
+    schema_ids: dict[int, int] = {}
+    channel_ids: dict[int, int] = {}
+    kept = 0
+    with open(src, "rb") as fin, open(tmp, "wb") as fout:
+        w = Writer(fout, compression=CompressionType.ZSTD)
+        w.start(profile="", library="rl-macro recover")
+        reader = StreamReader(fin, skip_magic=False, emit_chunks=False)
+        good_until = 0
+        try:
+            for rec in reader.records:
+                if isinstance(rec, Schema):
+                    schema_ids[rec.id] = w.register_schema(rec.name, rec.encoding, rec.data)
+                elif isinstance(rec, Channel):
+                    channel_ids[rec.id] = w.register_channel(rec.topic, rec.message_encoding,
+                                                             schema_ids.get(rec.schema_id, 0), rec.metadata)
+                elif isinstance(rec, Message) and rec.channel_id in channel_ids:
+                    w.add_message(channel_ids[rec.channel_id], rec.log_time, rec.data, rec.publish_time,
+                                  rec.sequence)
+                    kept += 1
+                good_until = fin.tell()
+        except (McapError, EOFError, ValueError, KeyError, OSError):
+            pass
+        w.finish()
+    os.replace(tmp, dst)
+    return kept, max(0, src.stat().st_size - good_until)
+
+
+def format_json(d: dict) -> str:
+    return json.dumps(d, indent=2)

@@ -1,0 +1,112 @@
+"""``train`` command line: thin click layer, options -> frozen config -> ``run(config)``.
+
+Exit codes: 0 success, 1 data fault (missing dataset.json, missing columns, no label_ok rows,
+mismatched FeatureSpec), 2 usage error (unknown holdout specimen, existing bundle without
+``--overwrite``, bad option values).
+"""
+
+from __future__ import annotations
+
+import sys
+from contextlib import contextmanager
+from pathlib import Path
+
+import click
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn
+
+from training.errors import DataError, UsageError
+
+console = Console(stderr=True)
+
+
+@contextmanager
+def _errors():
+    try:
+        yield
+    except UsageError as exc:
+        click.echo(f"error: {exc}", err=True)
+        sys.exit(2)
+    except DataError as exc:
+        click.echo(f"error: {exc}", err=True)
+        sys.exit(1)
+
+
+@contextmanager
+def _progress(label: str, total: int, fmt):
+    with Progress(TextColumn(label), BarColumn(), TextColumn("{task.completed}/{task.total}"),
+                  TextColumn("{task.fields[info]}"), console=console, transient=False) as bar:
+        task = bar.add_task(label, total=total, info="")
+
+        def update(ev: dict):
+            bar.update(task, completed=ev.get("epoch", ev.get("step")), info=fmt(ev))
+
+        yield update
+
+
+@click.group()
+def main():
+    """Train the RL-MACRO temperature observer and IQL policy from a features dataset."""
+
+
+@main.command()
+@click.argument("dataset", type=click.Path(path_type=Path))
+@click.option("--out", type=click.Path(path_type=Path), default=Path("models/observer"), show_default=True,
+              help="Bundle folder (with --ablation: parent folder of one bundle per modality).")
+@click.option("--holdout-specimen", default=None, help="Leave this specimen out of training entirely.")
+@click.option("--modality", type=click.Choice(["both", "force", "sound"]), default="both", show_default=True)
+@click.option("--ablation", is_flag=True, help="Train both, force and sound and print a comparison table.")
+@click.option("--epochs", type=click.IntRange(min=1), default=30, show_default=True)
+@click.option("--history", type=click.IntRange(min=1), default=40, show_default=True,
+              help="History H in windows (40 x 50 ms = 2 s).")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--overwrite", is_flag=True, help="Replace an existing bundle.")
+def observer(dataset, out, holdout_specimen, modality, ablation, epochs, history, seed, overwrite):
+    """Fit the CNN-LSTM observer on DATASET and write a bundle with report."""
+    from training.observer.train import ObserverConfig, run
+    from training.report import ablation_table
+
+    modalities = ["both", "force", "sound"] if ablation else [modality]
+    results = {}
+    with _errors():
+        for mod in modalities:
+            target = out / mod if ablation else out
+            cfg = ObserverConfig(dataset=str(dataset), out=str(target), modality=mod,
+                                 holdout_specimen=holdout_specimen, epochs=epochs, history=history,
+                                 seed=seed, overwrite=overwrite)
+            with _progress(f"observer ({mod}) epoch", epochs,
+                           lambda e: f"train {e['train_loss']:.4f} val {e['val_loss']:.4f}") as upd:
+                results[mod] = run(cfg, progress=upd)
+            t = results[mod]["test"]
+            click.echo(f"{mod}: wrote {target} (test R^2 {t['r2']:.3f}, MAE {t['mae']:.3f} C)" if t
+                       else f"{mod}: wrote {target}")
+    if ablation:
+        Console().print(ablation_table(results))
+
+
+@main.command()
+@click.argument("dataset", type=click.Path(path_type=Path))
+@click.option("--observer", "observer_path", type=click.Path(path_type=Path), default=Path("models/observer"),
+              show_default=True, help="Observer bundle that supplies dT_hat.")
+@click.option("--out", type=click.Path(path_type=Path), default=Path("models/policy"), show_default=True)
+@click.option("--steps", type=click.IntRange(min=1), default=20000, show_default=True)
+@click.option("--clusters", type=click.IntRange(min=2), default=3, show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--overwrite", is_flag=True, help="Replace an existing bundle.")
+def policy(dataset, observer_path, out, steps, clusters, seed, overwrite):
+    """Fit the classifier-guided dual-head IQL policy on DATASET and write a bundle with report."""
+    from training.policy.train import PolicyConfig, run
+
+    with _errors():
+        cfg = PolicyConfig(dataset=str(dataset), observer=str(observer_path), out=str(out), steps=steps,
+                           clusters=clusters, seed=seed, overwrite=overwrite)
+        with _progress("IQL update", steps,
+                       lambda e: f"V {e['value_loss']:.4f} Q {e['critic_loss']:.4f} pi {e['actor_loss']:.4f}") as upd:
+            m = run(cfg, progress=upd)
+    c = m["constant_action"]
+    click.echo(f"wrote {out}: q_improvement_fraction {m['q_improvement_fraction']:.3f}; constant baseline "
+               f"v_f {c['v_f']:.2f} mm/s, n {c['n']:.0f} rpm, a_p {c['a_p']:.2f} mm")
+
+
+if __name__ == "__main__":
+    main()

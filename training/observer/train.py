@@ -1,0 +1,205 @@
+"""Training the observer: session splits, normalisation on the train split, masked MSE, early stop."""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from training import report
+from training.bundle import check_target, write_bundle
+from training.dataset import Dataset, history_windows, load_dataset, modality_columns, split_sessions
+from training.errors import DataError, UsageError
+from training.metrics import regression_metrics
+from training.observer.infer import Observer, build_net
+
+
+@dataclass(frozen=True)
+class ObserverConfig:
+    """Everything one observer training run depends on (saved into the bundle's config.json).
+
+    ``history`` is H in rows (40 rows = 2 s at the 50 ms hop). ``modality``: ``both``, ``force``
+    (observer columns starting with ``f_``) or ``sound`` (all other observer columns).
+    """
+
+    dataset: str
+    out: str
+    modality: str = "both"
+    holdout_specimen: str | None = None
+    epochs: int = 30
+    seed: int = 0
+    history: int = 40
+    batch_size: int = 256
+    lr: float = 2e-3
+    weight_decay: float = 1e-4
+    patience: int = 6
+    conv_channels: int = 32
+    kernel_size: int = 3
+    dilations: tuple[int, ...] = (1, 2)
+    lstm_hidden: int = 64
+    lstm_layers: int = 2
+    dropout: float = 0.1
+    val_fraction: float = 0.15
+    test_fraction: float = 0.15
+    threads: int = 2
+    overwrite: bool = False
+    write_report: bool = True
+
+    def __post_init__(self):
+        if self.epochs < 1:
+            raise UsageError(f"epochs must be >= 1, got {self.epochs}")
+        if self.history < 1:
+            raise UsageError(f"history must be >= 1, got {self.history}")
+        if self.batch_size < 1:
+            raise UsageError(f"batch_size must be >= 1, got {self.batch_size}")
+
+
+@dataclass
+class _Split:
+    x: np.ndarray        # (n, H, c) float32, standardised
+    y: np.ndarray        # (n,) float32, standardised target (0 where not ok)
+    ok: np.ndarray       # (n,) bool
+    truth: np.ndarray    # (n,) float64 deg C
+    session: np.ndarray  # (n,) str
+    t_ns: np.ndarray     # (n,) int64
+
+
+def _cut(ds: Dataset, sessions: list[str], cols: list[str], mean, std, t_mean, t_std, history) -> _Split:
+    f = ds.frame.filter(ds.frame["session_id"].is_in(sessions))
+    xs, ys, oks, truths, sids, ts = [], [], [], [], [], []
+    for (sid,), g in f.group_by(["session_id"], maintain_order=True):
+        x = (g.select(cols).to_numpy().astype(np.float64) - mean) / std
+        xs.append(history_windows(x.astype(np.float32), history))
+        truth = g.get_column("dT_label").cast(float).fill_null(np.nan).to_numpy()
+        ok = g.get_column("label_ok").to_numpy().astype(bool) & np.isfinite(truth)
+        ys.append(np.where(ok, (np.nan_to_num(truth) - t_mean) / t_std, 0.0).astype(np.float32))
+        oks.append(ok)
+        truths.append(truth)
+        sids.append(np.full(len(g), sid, dtype=object))
+        ts.append(g.get_column("t_ns").to_numpy())
+    if not xs:
+        return _Split(np.zeros((0, history, len(cols)), np.float32), *(np.zeros(0),) * 5)
+    return _Split(np.concatenate(xs), np.concatenate(ys), np.concatenate(oks), np.concatenate(truths),
+                  np.concatenate(sids), np.concatenate(ts))
+
+
+def _masked_loss(net, split: _Split, batch: int) -> float:
+    idx = np.flatnonzero(split.ok)
+    if len(idx) == 0:
+        return float("nan")
+    total = 0.0
+    with torch.inference_mode():
+        for i in range(0, len(idx), 4096):
+            j = idx[i:i + 4096]
+            pred = net(torch.from_numpy(split.x[j]))[:, -1]
+            total += float(((pred - torch.from_numpy(split.y[j])) ** 2).sum())
+    return total / len(idx)
+
+
+def fit_normalisation(ds: Dataset, sessions: list[str], cols: list[str]) -> dict:
+    """Mean/std per input column (all rows) and of dT_label (label_ok rows) on ``sessions`` only."""
+    f = ds.frame.filter(ds.frame["session_id"].is_in(sessions))
+    x = f.select(cols).to_numpy().astype(np.float64)
+    if not np.isfinite(x).all():
+        bad = [c for c, ok in zip(cols, np.isfinite(x).all(axis=0)) if not ok]
+        raise DataError(f"observer inputs contain NaN or infinite values in: {', '.join(bad)}")
+    y = f.filter(f["label_ok"]).get_column("dT_label").cast(float).drop_nulls().drop_nans().to_numpy()
+    if len(y) < 2:
+        raise DataError("the training split has fewer than 2 rows with label_ok")
+    std = x.std(axis=0)
+    return {"input_columns": cols, "mean": x.mean(axis=0).tolist(),
+            "std": np.where(std > 1e-12, std, 1.0).tolist(),
+            "target_mean": float(y.mean()), "target_std": float(max(y.std(), 1e-6))}
+
+
+def run(config: ObserverConfig, progress: Callable[[dict], None] | None = None) -> dict:
+    """Train one observer, write its bundle (and report) to ``config.out``; return metrics.json."""
+    check_target(Path(config.out), config.overwrite)
+    ds = load_dataset(config.dataset)
+    cols = modality_columns(ds.observer_columns, config.modality, ds.manifest.get("observer_modalities"))
+    if config.holdout_specimen is not None and config.holdout_specimen not in ds.specimens:
+        raise UsageError(f"holdout specimen {config.holdout_specimen!r} is not in the dataset "
+                         f"(specimens: {', '.join(ds.specimens)})")
+    torch.set_num_threads(max(1, config.threads))
+    torch.manual_seed(config.seed)
+    torch.use_deterministic_algorithms(True)
+    spec_of = dict(zip(ds.frame["session_id"].to_list(), ds.frame["specimen"].to_list()))
+    pool = [s for s in ds.sessions if spec_of[s] != config.holdout_specimen]
+    holdout = [s for s in ds.sessions if spec_of[s] == config.holdout_specimen]
+    train_s, val_s, test_s = split_sessions(pool, config.seed, config.val_fraction, config.test_fraction)
+    norm = fit_normalisation(ds, train_s, cols)
+    args = (cols, np.asarray(norm["mean"]), np.asarray(norm["std"]), norm["target_mean"],
+            norm["target_std"], config.history)
+    tr, va, te = (_cut(ds, s, *args) for s in (train_s, val_s, test_s))
+    ho = _cut(ds, holdout, *args) if holdout else None
+    if not tr.ok.any():
+        raise DataError("no label_ok rows in the training sessions")
+
+    cfg = dataclasses.asdict(config)
+    net = build_net(cfg, len(cols))
+    opt = torch.optim.AdamW(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    rng = np.random.default_rng(config.seed)
+    train_idx = np.flatnonzero(tr.ok)
+    curves = {"epoch": [], "train_loss": [], "val_loss": []}
+    best, best_state, stale = float("inf"), copy.deepcopy(net.state_dict()), 0
+    for epoch in range(1, config.epochs + 1):
+        net.train()
+        order = rng.permutation(train_idx)
+        total = 0.0
+        for i in range(0, len(order), config.batch_size):
+            j = np.sort(order[i:i + config.batch_size])
+            pred = net(torch.from_numpy(tr.x[j]))[:, -1]
+            loss = torch.mean((pred - torch.from_numpy(tr.y[j])) ** 2)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(net.parameters(), 5.0)
+            opt.step()
+            total += float(loss.detach()) * len(j)
+        net.eval()
+        v = _masked_loss(net, va, config.batch_size)
+        curves["epoch"].append(epoch)
+        curves["train_loss"].append(total / len(order))
+        curves["val_loss"].append(v)
+        if progress is not None:
+            progress({"epoch": epoch, "epochs": config.epochs, "train_loss": total / len(order), "val_loss": v})
+        if v < best - 1e-6 or not np.isfinite(best):
+            best, best_state, stale = v, copy.deepcopy(net.state_dict()), 0
+        else:
+            stale += 1
+            if stale >= config.patience:
+                break
+    net.load_state_dict(best_state)
+    full_cfg = {**cfg, "kind": "observer", "feature_spec_hash": ds.feature_spec_hash,
+                "dataset_manifest_sha256": ds.manifest_sha256, "input_columns": cols,
+                "splits": {"train": train_s, "val": val_s, "test": test_s, "holdout": holdout}}
+    obs = Observer(net, full_cfg, norm)
+
+    def evaluate(split: _Split | None):
+        if split is None or not split.ok.any():
+            return None, None
+        pred = obs.predict_windows(split.x)
+        return regression_metrics(split.truth[split.ok], pred[split.ok]), pred
+
+    m_test, p_test = evaluate(te)
+    m_hold, p_hold = evaluate(ho)
+    metrics = {"test": m_test, "holdout": m_hold, "best_val_loss": best,
+               "epochs_run": len(curves["epoch"]), "curves": curves, "modality": config.modality}
+
+    def extra(folder: Path):
+        if not config.write_report:
+            return
+        shown = (ho, p_hold, "holdout") if p_hold is not None else (te, p_test, "test")
+        if shown[1] is None:
+            report.observer_report(folder, metrics, curves, None, None, None, None, None)
+            return
+        sp, pred, name = shown
+        report.observer_report(folder, metrics, curves, sp.truth, pred, sp.ok, sp.session, name)
+
+    write_bundle(config.out, config=full_cfg, state=net.state_dict(), normalisation=norm, metrics=metrics,
+                 feature_spec=ds.manifest.get("feature_spec"), overwrite=config.overwrite, extra=extra)
+    return metrics
