@@ -1,0 +1,94 @@
+"""Twin characterisation report: the 60-setting grid table (rich) and a PNG of heat maps (Agg).
+
+``twin_report(out_png, seed=0)`` is wired to ``acq twin-report`` by the CLI.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from twin import TwinRig, characterise, specimen_from_id
+
+F_MAX_N = 27.0
+DT_MAX_K = 30.0
+
+
+def _rib_for_seed(seed: int) -> str:
+    """Seed 0 is the preset rib-01; seed k > 0 picks preset rib-0(1 + k % 3)."""
+    if seed < 0:
+        raise ValueError(f"seed must be >= 0, got {seed}")
+    return f"rib-0{1 + seed % 3}"
+
+
+def twin_report(out_png: Path, seed: int = 0) -> list[dict]:
+    """Print the grid table and write the heat-map PNG; returns the characterisation rows.
+
+    Parameters
+    ----------
+    out_png : Path
+        PNG to write (its folder must exist); not overwritten silently if it is a folder.
+    seed : int
+        Selects the rib preset (seed % 3); the steady characterisation itself is noise-free.
+
+    Returns
+    -------
+    list of dict
+        ``twin.characterise`` rows (v_f, n, a_p, f_rms_*, dT_*, over_*).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from rich.console import Console
+    from rich.table import Table
+
+    out_png = Path(out_png)
+    if out_png.is_dir():
+        raise ValueError(f"out_png {out_png} is a folder")
+    if not out_png.parent.exists():
+        raise ValueError(f"folder of out_png does not exist: {out_png.parent}")
+    spec_id = _rib_for_seed(seed)
+    rig = TwinRig()
+    rows = characterise(specimen_from_id(spec_id), rig)
+
+    table = Table(title=f"Twin steady state on {spec_id} (irrigation {'on' if rig.irrigation else 'off'}); "
+                  f"red: F_rms > {F_MAX_N:g} N or dT > {DT_MAX_K:g} C")
+    for col in ("v_f [mm/s]", "n [rpm]", "a_p [mm]", "F cort [N]", "dT cort [C]", "F canc [N]", "dT canc [C]"):
+        table.add_column(col, justify="right")
+
+    def cell(val: float, over: bool) -> str:
+        return f"[bold red]{val:.1f}[/]" if over else f"{val:.1f}"
+
+    for r in rows:
+        table.add_row(f"{r['v_f']:g}", f"{r['n']:.0f}", f"{r['a_p']:g}",
+                      cell(r["f_rms_cortical"], r["over_force_cortical"]),
+                      cell(r["dT_cortical"], r["over_temp_cortical"]),
+                      cell(r["f_rms_cancellous"], r["over_force_cancellous"]),
+                      cell(r["dT_cancellous"], r["over_temp_cancellous"]))
+    Console().print(table)
+
+    v_grid, n_grid, a_grid = rig.v_f_grid_mm_s, rig.n_grid_rpm, rig.a_p_grid_mm
+    fig, axes = plt.subplots(4, len(a_grid), figsize=(4.2 * len(a_grid), 12), constrained_layout=True)
+    panels = [("f_rms_cortical", "F_rms cortical [N]", F_MAX_N), ("dT_cortical", "dT cortical [C]", DT_MAX_K),
+              ("f_rms_cancellous", "F_rms cancellous [N]", F_MAX_N), ("dT_cancellous", "dT cancellous [C]", DT_MAX_K)]
+    for i, (key, label, thr) in enumerate(panels):
+        vmax = max(r[key] for r in rows) if "cortical" in key else max(r[key.replace("cancellous", "cortical")]
+                                                                          for r in rows)
+        for j, a_p in enumerate(a_grid):
+            grid = np.array([[next(r[key] for r in rows if r["v_f"] == v and r["n"] == n and r["a_p"] == a_p)
+                              for v in v_grid] for n in n_grid])
+            ax = axes[i, j]
+            im = ax.imshow(grid, origin="lower", cmap="magma", vmin=0, vmax=vmax, aspect="auto",
+                           extent=(v_grid[0] - 0.5, v_grid[-1] + 0.5, -0.5, len(n_grid) - 0.5))
+            ax.contour(np.array(v_grid), np.arange(len(n_grid)), grid, levels=[thr], colors="cyan", linewidths=2)
+            ax.set_yticks(range(len(n_grid)), [f"{n / 1000:g}k" for n in n_grid])
+            ax.set_xlabel("v_f [mm/s]")
+            ax.set_ylabel("n [rpm]")
+            ax.set_title(f"{label}, a_p = {a_p:g} mm")
+            fig.colorbar(im, ax=ax)
+    fig.suptitle(f"RL-MACRO twin characterisation ({spec_id}); cyan: threshold {F_MAX_N:g} N / {DT_MAX_K:g} C")
+    fig.savefig(out_png, dpi=90)
+    plt.close(fig)
+    return rows

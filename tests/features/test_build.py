@@ -1,0 +1,86 @@
+import json
+import shutil
+
+import numpy as np
+import polars as pl
+import pytest
+from click.testing import CliRunner
+
+from features import FeatureSpec
+from features.build import BuildConfig, build_dataset, load_dataset
+from features.cli import main as features_cli
+
+REQUIRED = ["session_id", "specimen", "episode", "t_ns", "v_f", "n", "a_p", "f_rms", "s_ent", "dT_label",
+            "label_ok", "label_flag", "episode_start", "episode_end"]
+
+
+@pytest.fixture(scope="module")
+def dataset(rib_cuts, tmp_path_factory):
+    out = tmp_path_factory.mktemp("ds") / "ribs"
+    report = build_dataset(BuildConfig(sessions=rib_cuts, out=out))
+    return out, report
+
+
+def test_dataset_has_the_contract_columns_and_manifest(dataset, rib_cuts):
+    out, report = dataset
+    manifest, df = load_dataset(out)
+    assert sorted(report.built) == ["cut-a", "cut-b"] and not report.skipped
+    for c in REQUIRED + list(FeatureSpec().descriptor_names):
+        assert c in df.columns, c
+    assert manifest["feature_spec_hash"] == FeatureSpec().hash()
+    assert manifest["observer_columns"] == list(FeatureSpec().feature_names)
+    assert set(manifest["observer_modalities"]["force"]) >= {"f_rms", "fx_rms", "f_peak"}
+    assert "s_ent" in manifest["observer_modalities"]["sound"]
+    sha = json.loads((rib_cuts / "cut-a" / "session.json").read_text())["files"]["force.parquet"]["sha256"]
+    assert manifest["inputs"]["cut-a"]["sha256"]["force.parquet"] == sha
+    assert sorted(p.name for p in out.iterdir()) == ["dataset.json", "specimen=rib-01", "specimen=rib-02"]
+
+
+def test_one_row_per_window_with_actions_in_force(dataset, rib_cuts):
+    out, _ = dataset
+    _, df = load_dataset(out)
+    spec = FeatureSpec()
+    from schemas import open_session
+
+    b = open_session(rib_cuts / "cut-b")
+    rows = df.filter(pl.col("session_id") == "cut-b").sort("t_ns")
+    assert rows.height == spec.n_windows(len(b.force))
+    t = (rows["t_ns"].to_numpy() - b.manifest.start_ns) / 1e9
+    assert np.all(np.diff(t) == pytest.approx(spec.hop_s, abs=1e-6))
+    before, after = rows.filter(pl.lit(t) < 6.9), rows.filter(pl.lit(t) >= 7.0)
+    assert set(before["v_f"].to_list()) == {2.0} and set(after["v_f"].to_list()) == {4.0}
+    assert rows["episode_start"].to_list()[0] and rows["episode_end"].to_list()[-1]
+    assert rows["episode_start"].sum() == 1 and rows["episode_end"].sum() == 1
+    ok = rows.filter(pl.col("label_ok"))
+    assert ok.height > 0.3 * rows.height and ok["dT_label"].is_nan().sum() == 0
+    assert rows.filter(~pl.col("label_ok"))["dT_label"].is_nan().all()
+
+
+def test_rebuild_skips_unchanged_sessions(dataset, rib_cuts):
+    out, _ = dataset
+    before = {p: p.stat().st_mtime_ns for p in out.rglob("*.parquet")}
+    report = build_dataset(BuildConfig(sessions=rib_cuts, out=out))
+    assert sorted(report.kept) == ["cut-a", "cut-b"] and not report.built
+    assert {p: p.stat().st_mtime_ns for p in out.rglob("*.parquet")} == before
+
+
+def test_a_broken_session_is_skipped_by_name_and_the_rest_built(rib_cuts, tmp_path):
+    sessions = tmp_path / "sessions"
+    shutil.copytree(rib_cuts / "cut-a", sessions / "cut-a")
+    shutil.copytree(rib_cuts / "cut-b", sessions / "broken")
+    (sessions / "broken" / "audio.parquet").write_bytes(b"not parquet")
+    out = tmp_path / "ds"
+    r = CliRunner().invoke(features_cli, ["build", str(sessions), "--out", str(out)])
+    assert r.exit_code == 1
+    assert "broken" in r.output and "audio.parquet" in r.output
+    manifest, df = load_dataset(out)
+    assert list(manifest["inputs"]) == ["cut-a"] and "broken" in manifest["skipped"]
+    assert not list(out.rglob(".*tmp*"))  # nothing half-written
+    r = CliRunner().invoke(features_cli, ["info", str(out)])
+    assert r.exit_code == 0 and "rib-01" in r.output and "label coverage" in r.output
+
+
+def test_other_spec_into_the_same_dataset_is_refused(dataset, rib_cuts):
+    out, _ = dataset
+    with pytest.raises(ValueError, match="FeatureSpec"):
+        build_dataset(BuildConfig(sessions=rib_cuts, out=out, spec=FeatureSpec(hop_s=0.1)))

@@ -1,0 +1,378 @@
+"""TwinPlant: the whole rig and specimen advanced in 10 ms ticks.
+
+Per tick (Python, tiny): controller callback, joint-position lag with cycle jitter, spindle ramp.
+Per advance call (vectorised over all its ticks): batched forward kinematics, the removal map (engaged
+depth, layer, hardness), cutting forces, heat, IR frames, and the 51.2 kHz DAQ synthesis. Every random
+number comes from :mod:`twin.rng` keyed by (seed, stream, tick segment), and every recursion carries its
+state, so any split of time into ``advance_to`` calls gives bit-identical output.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import cutting, rng, sensors, thermal
+from .geometry import AIR, CANCELLOUS, CORTICAL, DIPLOE, local_hardness, make_geometry
+from .ir import EXPOSE_MM, HOLD_MM, IrRenderer
+from .kinematics import JOINT_LIMITS_RAD, JOINT_VEL_LIMITS_RAD_S, Q_SEED, R_TOOL_DOWN, fk, ik_dls, rot_to_quat
+from .rig import TwinRig
+from .sound import SoundSynth
+from .specimen import Specimen
+
+#: spindle speed droop per N m of cutting torque [rpm / (N m)] and speed read-out noise [rpm]
+DROOP_RPM_PER_NM = 2000.0
+N_NOISE_RPM = 8.0
+#: robot joint read-out noise [rad]
+Q_NOISE_RAD = 2e-6
+#: park position of the tip in the bone frame [mm] (in air, off the specimen edge)
+PARK_BONE_MM = (-12.0, 0.0, 3.0)
+#: ticks per internal processing chunk (keeps 51.2 kHz arrays cache-resident)
+CHUNK_TICKS = 32
+
+
+@dataclass
+class PlantBlock:
+    """Output of one ``advance_to`` call (all numpy; times in plant seconds)."""
+
+    daq_first_index: int
+    daq_volts: np.ndarray
+    ir_t_s: np.ndarray
+    ir_raw: np.ndarray
+    ir_exposure_t_s: np.ndarray
+    ir_occluded: np.ndarray
+    robot_t_s: np.ndarray
+    q: np.ndarray
+    q_cmd: np.ndarray
+    tcp_pos: np.ndarray
+    tcp_quat: np.ndarray
+    tcp_pos_cmd: np.ndarray
+    spindle_t_s: np.ndarray
+    n_cmd: np.ndarray
+    n_meas: np.ndarray
+    truth_t_s: np.ndarray
+    dT: np.ndarray
+    layer: np.ndarray
+    hardness: np.ndarray
+    depth_mm: np.ndarray
+    cutting: np.ndarray
+    force_mean_n: np.ndarray
+
+
+def _concat(blocks: list[PlantBlock], daq: np.ndarray) -> PlantBlock:
+    """Join consecutive blocks along time (``daq`` already holds all their samples)."""
+    out = {}
+    for name in PlantBlock.__dataclass_fields__:
+        if name == "daq_first_index":
+            out[name] = blocks[0].daq_first_index
+        elif name == "daq_volts":
+            out[name] = daq
+        else:
+            out[name] = np.concatenate([getattr(b, name) for b in blocks])
+    return PlantBlock(**out)
+
+
+class TickState:
+    """What a controller sees in ``on_tick``: the plant and its state at the start of the tick."""
+
+    __slots__ = ("n_cmd", "n_meas", "plant", "q", "q_cmd", "t_s", "tick")
+
+    def __init__(self, plant: TwinPlant) -> None:
+        self.plant = plant
+
+    def tcp_pos(self) -> np.ndarray:
+        """Measured cutter tip position (3,) in the robot base frame [m] (forward kinematics)."""
+        return fk(self.q)[0]
+
+
+class TwinPlant:
+    """Digital twin of the RL-MACRO rig milling one specimen.
+
+    Parameters
+    ----------
+    spec : Specimen
+        The bone (``twin.specimen_from_id``).
+    seed : int
+        Noise seed (>= 0). Same (specimen, seed) -> same output.
+    rig : TwinRig
+        Rig description (defaults: the paper rig).
+    q0 : array (7,) or None
+        Initial joint angles [rad]; None parks the tip in air next to the specimen.
+    """
+
+    def __init__(self, spec: Specimen, seed: int = 0, rig: TwinRig | None = None,
+                 q0: np.ndarray | None = None) -> None:
+        if not isinstance(spec, Specimen):
+            raise ValueError(f"spec must be a twin.Specimen, got {type(spec).__name__}")
+        if not isinstance(seed, (int, np.integer)) or seed < 0:
+            raise ValueError(f"seed must be an int >= 0, got {seed!r}")
+        self.spec, self.seed, self.rig = spec, int(seed), rig or TwinRig()
+        r = self.rig
+        self.dt = r.tick_s
+        self.spt = r.samples_per_tick
+        self.geo = make_geometry(spec)
+        self.origin_m = np.asarray(r.workpiece_origin_m, dtype=float)
+        self.ir = IrRenderer(r, self.geo, self.seed)
+        pool = rng.gaussian_pool(self.seed)
+        self._n_force = rng.SegmentNoise(self.seed, rng.FORCE, 6 * self.spt, pool)
+        self._n_burst = rng.SegmentNoise(self.seed, rng.BURST, 3 * self.spt, pool)
+        self._n_room = rng.SegmentNoise(self.seed, rng.AUDIO_ROOM, self.spt, pool)
+        self._n_cut = rng.SegmentNoise(self.seed, rng.AUDIO_CUT, self.spt)
+        self._n_tick = rng.SegmentNoise(self.seed, rng.TICK, 24)
+        self.thermal = thermal.ThermalLag(self.dt)
+        self.drift = sensors.DynamometerDrift(self.seed, self.dt)
+        self.sound = SoundSynth(r.daq_fs_hz)
+        self.surface = self.geo.surface0_mm.copy()
+        self.irr = r.irrigation_attenuation if r.irrigation else 1.0
+        self.tick = 0
+        self.q = np.asarray(q0, dtype=float).copy() if q0 is not None else self.ik(np.array(PARK_BONE_MM))
+        if self.q.shape != (7,):
+            raise ValueError(f"q0 must have shape (7,), got {self.q.shape}")
+        self.q_cmd_now = self.q.copy()
+        self.n_cmd_now = 0.0
+        self.n_ramp = 0.0
+        self.phase = 0.0
+        self._prev_tip_mm = self.world_to_bone_mm(fk(self.q)[0])
+        self._prev_bin = int(self.geo.bin_of(self.geo.path_coords(*self._prev_tip_mm[:2])[0]))
+        self._dir = 1.0
+        self._dt_last = 0.0
+        self._pending: list[tuple[float, float, np.ndarray, bool]] = []
+        self._state = TickState(self)
+        self._t_tj = (np.arange(self.spt, dtype=np.float32) / np.float32(r.daq_fs_hz))[None, :]
+
+    # ---- frames and commands -----------------------------------------------------------------
+    @property
+    def t_s(self) -> float:
+        """Plant time [s]: start of the next tick."""
+        return self.tick * self.dt
+
+    def bone_to_world(self, p_bone_mm: np.ndarray) -> np.ndarray:
+        """Bone-frame point(s) [mm] -> robot base frame [m] (bone axes are parallel to the base)."""
+        return self.origin_m + np.asarray(p_bone_mm, dtype=float) * 1e-3
+
+    def world_to_bone_mm(self, p_world_m: np.ndarray) -> np.ndarray:
+        """Robot base frame point(s) [m] -> bone frame [mm]."""
+        return (np.asarray(p_world_m, dtype=float) - self.origin_m) * 1e3
+
+    def ik(self, p_bone_mm: np.ndarray, q_seed: np.ndarray | None = None) -> np.ndarray:
+        """Joint angles [rad] putting the tip (pointing down) at a bone-frame point [mm]."""
+        return ik_dls(self.bone_to_world(p_bone_mm), R_TOOL_DOWN, Q_SEED if q_seed is None else q_seed)
+
+    def command_joints(self, q: np.ndarray) -> None:
+        """Set the joint-position command (7,) [rad]; clipped to the joint limits."""
+        q = np.asarray(q, dtype=float)
+        if q.shape != (7,) or not np.all(np.isfinite(q)):
+            raise ValueError(f"command_joints: q must be 7 finite angles, got {q!r}")
+        self.q_cmd_now = np.clip(q, -JOINT_LIMITS_RAD, JOINT_LIMITS_RAD)
+
+    def command_spindle(self, n_rpm: float) -> None:
+        """Set the spindle speed command [rpm] (0 = stop; at most the rig limit)."""
+        n = float(n_rpm)
+        if not (math.isfinite(n) and 0.0 <= n <= self.rig.n_limits_rpm[1]):
+            raise ValueError(f"command_spindle: n_rpm must be in [0, {self.rig.n_limits_rpm[1]}], got {n_rpm}")
+        self.n_cmd_now = n
+
+    # ---- stepping ----------------------------------------------------------------------------
+    def advance_to(self, t_s: float, controller=None) -> PlantBlock:
+        """Advance whole ticks up to plant time ``t_s`` [s] and return everything they produced.
+
+        Ticks are processed in internal chunks of ``CHUNK_TICKS`` so the per-sample arrays stay in
+        cache; chunking never changes the output.
+        """
+        if not math.isfinite(t_s):
+            raise ValueError(f"t_s must be finite, got {t_s}")
+        k_end = max(self.tick, int(math.floor(t_s / self.dt + 1e-9)))
+        daq = np.empty(((k_end - self.tick) * self.spt, 7), dtype=np.float32)
+        blocks = []
+        while True:
+            lo = (self.tick - (k_end - daq.shape[0] // self.spt)) * self.spt
+            k_next = min(k_end, self.tick + CHUNK_TICKS)
+            blocks.append(self._advance_chunk(k_next, controller, daq[lo:lo + (k_next - self.tick) * self.spt]))
+            if self.tick >= k_end:
+                break
+        return blocks[0] if len(blocks) == 1 else _concat(blocks, daq)
+
+    def _advance_chunk(self, k_end: int, controller, daq_out: np.ndarray) -> PlantBlock:
+        k0 = self.tick
+        m = max(0, k_end - k0)
+        tick_noise = self._n_tick.get(k0, m).astype(float)
+        q_cmd, q_meas = np.empty((m, 7)), np.empty((m, 7))
+        n_cmd, n_ramp = np.empty(m), np.empty(m)
+        tau = self.rig.robot_lag_s
+        vmax = JOINT_VEL_LIMITS_RAD_S * self.dt
+        acc = self.rig.spindle_accel_rpm_s * self.dt
+        st = self._state
+        jit = (tick_noise[:, 0] * self.rig.robot_cycle_jitter_s).tolist()
+        for i in range(m):
+            if controller is not None:
+                st.tick, st.t_s, st.q, st.q_cmd = k0 + i, (k0 + i) * self.dt, self.q, self.q_cmd_now
+                st.n_cmd, st.n_meas = self.n_cmd_now, self.n_ramp
+                controller.on_tick(st)
+            alpha = 1.0 - math.exp(-max(self.dt + jit[i], 1e-4) / tau)
+            self.q = self.q + np.clip(alpha * (self.q_cmd_now - self.q), -vmax, vmax)
+            q_cmd[i], q_meas[i] = self.q_cmd_now, self.q
+            dn = self.n_cmd_now - self.n_ramp
+            self.n_ramp += acc if dn > acc else (max(dn, -acc))
+            n_cmd[i], n_ramp[i] = self.n_cmd_now, self.n_ramp
+        self.tick = k0 + m
+        return self._physics(k0, m, q_cmd, q_meas, n_cmd, n_ramp, tick_noise, daq_out)
+
+    def _removal(self, tip_mm: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Removal-map pass over the ticks: engaged depth [mm], engaged fraction, path s, bins, dir."""
+        geo, surf = self.geo, self.surface
+        s, _ = geo.path_coords(tip_mm[:, 0], tip_mm[:, 1])
+        bins = geo.bin_of(s)
+        lead = max(1, int(math.ceil(self.rig.cutter_radius_mm * float(geo.mm_to_s(0.0)) / geo.ds)))
+        m = tip_mm.shape[0]
+        depth, frac, dirs = np.zeros(m), np.zeros(m), np.empty(m)
+        nb, wrap = geo.n_bins, geo.kind == "skull"
+        z_all, b_all = tip_mm[:, 2].tolist(), bins.tolist()
+        two_r = 2 * self.rig.cutter_radius_mm
+        prev, d = self._prev_bin, self._dir
+        for i in range(m):
+            b, z = b_all[i], z_all[i]
+            step = b - prev
+            if wrap and abs(step) > nb // 2:
+                step -= int(math.copysign(nb, step))
+            if step:
+                d = 1.0 if step > 0 else -1.0
+            if wrap:
+                idx = np.arange(b + 1, b + 1 + lead) if d > 0 else np.arange(b - lead, b)
+                win = surf.take(idx, mode="wrap")
+            else:
+                win = surf[b + 1:b + 1 + lead] if d > 0 else surf[max(0, b - lead):b]
+            if win.size:
+                top = win.max()
+                if top > z:
+                    depth[i] = min(top - z, two_r)
+                    frac[i] = np.count_nonzero(win > z) / lead
+            lo, hi = (prev, b) if step >= 0 else (b, prev)
+            if wrap:
+                cut = np.arange(lo, hi + 1) % nb
+                surf[cut] = np.minimum(surf[cut], z)
+            else:
+                seg = surf[lo:hi + 1]
+                np.minimum(seg, z, out=seg)
+            prev = b
+            dirs[i] = d
+        self._prev_bin, self._dir = prev, d
+        return depth, frac, s, bins, dirs
+
+    def _physics(self, k0, m, q_cmd, q_meas, n_cmd, n_ramp, tick_noise, daq_out) -> PlantBlock:
+        r, geo, spec = self.rig, self.geo, self.spec
+        t_k = (k0 + np.arange(m)) * self.dt
+        pos, rot = fk(q_meas) if m else (np.zeros((0, 3)), np.zeros((0, 3, 3)))
+        pos_cmd = fk(q_cmd)[0] if m else np.zeros((0, 3))
+        tip_mm = self.world_to_bone_mm(pos)
+        depth, frac, s, bins, dirs = self._removal(tip_mm)
+        # material under the cutter (leading half of the ball)
+        s_mid = s + dirs * 0.5 * r.cutter_radius_mm * geo.mm_to_s(s)
+        bin_mid = geo.bin_of(s_mid)
+        layer = np.where(depth > 1e-3, geo.layer_at(s_mid, tip_mm[:, 2] + 0.5 * depth), AIR).astype(np.int8)
+        hard = local_hardness(spec, layer, geo.texture[bin_mid])
+        porous = (layer == CANCELLOUS) | (layer == DIPLOE)
+        burst = np.where(porous, geo.struts[bin_mid], np.where(layer == CORTICAL, 0.15 * geo.struts[bin_mid], 0.0))
+        burst *= spec.porosity * cutting.BURST_GAIN
+        prev = np.vstack([self._prev_tip_mm[None, :], tip_mm[:-1]]) if m else tip_mm
+        dxy = tip_mm[:, :2] - prev[:, :2]
+        speed = np.hypot(dxy[:, 0], dxy[:, 1]) / self.dt
+        if m:
+            self._prev_tip_mm = tip_mm[-1].copy()
+        u = np.where(speed[:, None] > 1e-3, dxy / np.maximum(speed[:, None] * self.dt, 1e-12), [1.0, 0.0])
+        f = cutting.mean_forces(speed, n_ramp, depth, hard, r.cutter_radius_mm, r.flutes)
+        for key in ("f_t", "f_feed", "f_cross", "f_axial", "torque", "power"):
+            f[key] = f[key] * frac
+        cut = (depth > 1e-3) & (frac > 0) & (n_ramp > 500.0)
+        fvec = np.stack([-f["f_feed"] * u[:, 0] - f["f_cross"] * u[:, 1],
+                         -f["f_feed"] * u[:, 1] + f["f_cross"] * u[:, 0], f["f_axial"]], axis=1)
+        dt_rise = self.thermal.step(thermal.steady_rise_k(f["power"], speed, layer, self.irr))
+        n_meas = n_ramp - DROOP_RPM_PER_NM * f["torque"] + N_NOISE_RPM * tick_noise[:, 1]
+        frames = self._frames(k0, m, t_k, pos, rot, s, dirs, bins, dt_rise, cut)
+        volts = self._daq(k0, m, n_ramp, fvec, f, layer, burst, daq_out)
+        jit_rx = np.abs(tick_noise[:, 2:4]) * 4e-4 + 5e-4
+        q_out = q_meas + Q_NOISE_RAD * tick_noise[:, 4:11]
+        return PlantBlock(
+            daq_first_index=k0 * self.spt, daq_volts=volts, ir_t_s=frames[0], ir_raw=frames[1],
+            ir_exposure_t_s=frames[2], ir_occluded=frames[3],
+            robot_t_s=t_k + jit_rx[:, 0], q=q_out, q_cmd=q_cmd, tcp_pos=pos,
+            tcp_quat=rot_to_quat(rot) if m else np.zeros((0, 4)), tcp_pos_cmd=pos_cmd,
+            spindle_t_s=t_k + jit_rx[:, 1], n_cmd=n_cmd, n_meas=n_meas,
+            truth_t_s=t_k, dT=dt_rise, layer=layer, hardness=hard, depth_mm=depth, cutting=cut,
+            force_mean_n=fvec,
+        )
+
+    def _frames(self, k0, m, t_k, pos, rot, s, dirs, bins, dt_rise, cut):
+        """Update the IR trail tick by tick and render the frames exposed in these ticks."""
+        tpf = self.rig.ticks_per_frame
+        expose_s = s - dirs * (EXPOSE_MM + HOLD_MM + 0.05) * self.geo.mm_to_s(s)
+        exp_bins = self.geo.bin_of(expose_s)
+        start = 0
+        for i in range((-k0) % tpf, m, tpf):
+            self._expose(exp_bins, dt_rise, t_k, cut, start, i + 1)
+            start = i + 1
+            frame, occl = self.ir.render((k0 + i) // tpf, float(t_k[i]), pos[i], -rot[i][:, 2], float(s[i]),
+                                         float(dirs[i]), float(dt_rise[i]), bool(cut[i]))
+            self._pending.append((t_k[i] + self.rig.ir_latency_s, t_k[i], frame, occl))
+        self._expose(exp_bins, dt_rise, t_k, cut, start, m)
+        t_end = (k0 + m) * self.dt
+        ready = [p for p in self._pending if p[0] <= t_end + 1e-9]
+        self._pending = [p for p in self._pending if p[0] > t_end + 1e-9]
+        h, w = self.ir.shape
+        if not ready:
+            return np.zeros(0), np.zeros((0, h, w), np.uint16), np.zeros(0), np.zeros(0, bool)
+        return (np.array([p[0] for p in ready]), np.stack([p[2] for p in ready]),
+                np.array([p[1] for p in ready]), np.array([p[3] for p in ready]))
+
+    def _expose(self, exp_bins, dt_rise, t_k, cut, lo, hi) -> None:
+        sel = np.flatnonzero(cut[lo:hi]) + lo
+        if sel.size:
+            self.ir.expose(exp_bins[sel], dt_rise[sel], t_k[sel])
+
+    def _daq(self, k0, m, n_ramp, fvec, f, layer, burst, out) -> np.ndarray:
+        """51.2 kHz synthesis of the 7 channels, quantised: (m * spt, 7) float32 volts."""
+        r, spt = self.rig, self.spt
+        omega = 2 * np.pi * n_ramp / 60.0
+        ph0 = np.empty(m)
+        ph = self.phase
+        for i, w in enumerate(omega.tolist()):
+            ph0[i] = ph
+            ph = (ph + w * self.dt) % (2 * np.pi)
+        self.phase = ph
+        phase = ph0.astype(np.float32)[:, None] + omega.astype(np.float32)[:, None] * self._t_tj
+        z = r.flutes
+        harm = {1: (np.cos(phase), np.sin(phase))}
+        kmax = max(3, 2 * z)
+        if kmax <= 6:
+            c1, s1 = harm[1]
+            for k in range(2, kmax + 1):
+                c, s_ = harm[k - 1]
+                harm[k] = (c * c1 - s_ * s1, s_ * c1 + c * s1)
+        else:
+            c1, s1 = harm[1]
+            harm[2] = (c1 * c1 * 2 - 1, 2 * s1 * c1)
+            harm[3] = (harm[2][0] * c1 - harm[2][1] * s1, harm[2][1] * c1 + harm[2][0] * s1)
+            for k in (z, 2 * z):
+                harm[k] = (np.cos(k * phase), np.sin(k * phase))
+        ct, st = harm[z]
+        xi_f = self._n_force.get(k0, m).reshape(m, 6, spt)
+        xi_b = self._n_burst.get(k0, m).reshape(m, 3, spt)
+        drift = self.drift.step(self._n_tick.get(k0, m)[:, 12:18])
+        burst32 = burst.astype(np.float32)[:, None]
+        forces = []
+        for c, phase_c in enumerate((0.0, 1.9, 0.7)):
+            fc = fvec[:, c].astype(np.float32)[:, None]
+            sig = fc * (cutting.modulation(c1, ct, st, phase_c) + burst32 * xi_b[:, c])
+            forces.append(sig)
+        torque = (f["torque"].astype(np.float32)[:, None] * cutting.modulation(c1, ct, st, 0.3))
+        mx, my, mz = sensors.moments_from_forces(forces[0], forces[1], torque)
+        scale = r.channel_scale()
+        for c, sig in enumerate(forces + [mx, my, mz]):
+            sig += np.float32(sensors.NOISE_RMS[c]) * xi_f[:, c]
+            sig += drift[:, c].astype(np.float32)[:, None]
+            out[:, c] = sensors.quantise_inplace(sig, scale[c] / r.lsb_v, r.lsb_v, r.daq_bits).reshape(-1)
+        p = self.sound.pressure(harm, z, n_ramp, f["f_t"], f["power"], layer,
+                                self._n_cut.get(k0, m), self._n_room.get(k0, m))
+        out[:, 6] = sensors.quantise_inplace(p, scale[6] / r.lsb_v, r.lsb_v, r.daq_bits).reshape(-1)
+        return out
