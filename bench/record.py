@@ -94,6 +94,12 @@ class FrameCamera(ThermalCamera):
 class StateRobot(RobotState):
     rate_hz = 100.0
 
+    def command_joints(self, q_rad):
+        pass
+
+    def latest_q(self):
+        return np.zeros(7)
+
     def start(self, clock):
         super().start(clock)
         self._t0, self._k = clock.now_ns(), 0

@@ -151,11 +151,21 @@ class ThermalCamera(Device):
 
 
 class RobotState(Device):
+    """Joint states in, joint position commands out (the LBR FRI position interface)."""
+
     family = "robot"
     rate_hz: float
 
     @abstractmethod
     def read(self) -> list[RobotBlock]: ...
+
+    @abstractmethod
+    def command_joints(self, q_rad: np.ndarray) -> None:
+        """Send a joint position command (7,) [rad]; the caller has checked limits."""
+
+    @abstractmethod
+    def latest_q(self) -> np.ndarray:
+        """The most recent measured joint positions (7,) [rad]."""
 
 
 class Spindle(Device):

@@ -143,7 +143,16 @@ class TwinRobot(RobotState):
                 "urdf": "data/robots/iiwa14.urdf", "tool": {"cutter_radius_mm": self.hub.params.cutter_radius_mm}}
 
     def read(self) -> list[RobotBlock]:
-        return self.hub.take("robot")
+        blocks = self.hub.take("robot")
+        return blocks
+
+    def command_joints(self, q_rad: np.ndarray) -> None:
+        if self.hub.driver is not None:
+            raise RuntimeError("the twin robot follows its open-loop protocol; use protocol='closed_loop'")
+        self.hub.plant.command_joints(np.asarray(q_rad, dtype=float))
+
+    def latest_q(self) -> np.ndarray:
+        return self.hub.plant.q.copy()
 
 
 class TwinSpindle(Spindle):
@@ -153,7 +162,11 @@ class TwinSpindle(Spindle):
         self.rate_hz = hub.params.spindle_rate_hz
 
     def set_speed(self, n_rpm: float) -> None:
-        self.hub.driver.set_action(n=n_rpm)
+        if self.hub.driver is None:
+            self.hub.plant.command_spindle(float(n_rpm))
+        else:
+            v_f, _, a_p = self.hub.driver.action
+            self.hub.driver.set_action(v_f, float(n_rpm), a_p)
 
     def describe(self) -> dict[str, Any]:
         return {"backend": "twin", "model": "Nakanishi NR3060 via Beckhoff I/O (twin)", "rate_hz": self.rate_hz}
@@ -187,10 +200,13 @@ class TwinRig(Rig):
 
     def __init__(self, specimen_id: str, *, seed: int = 0, v_f: float = 3.0, n: float = 20000.0, a_p: float = 1.0,
                  protocol: str = "line", params: TwinRigParams | None = None):
-        if protocol != "line":
-            raise ValueError(f"the twin rig records protocol 'line' only, got {protocol!r}")
+        """``protocol="line"``: the twin's open-loop line cut (``acq record``); ``"closed_loop"``: the
+        caller commands joints and spindle through ``robot.command_joints`` and ``spindle.set_speed``."""
+        if protocol not in ("line", "closed_loop"):
+            raise ValueError(f"the twin rig runs protocol 'line' or 'closed_loop', got {protocol!r}")
         params = params or TwinRigParams()
-        self.driver = LineProtocol(v_f=v_f, n=n, a_p=a_p)
+        self.protocol = protocol
+        self.driver = LineProtocol(v_f=v_f, n=n, a_p=a_p) if protocol == "line" else None
         self.hub = TwinHub(specimen_id, seed, params, self.driver)
         self.daq, self.camera = TwinDaq(self.hub), TwinCamera(self.hub)
         self.robot, self.spindle, self.truth = TwinRobot(self.hub), TwinSpindle(self.hub), TwinTruth(self.hub)
@@ -199,10 +215,19 @@ class TwinRig(Rig):
         self.hub.poll(t_ns)
 
     def apply_action(self, v_f: float, n: float, a_p: float) -> None:
+        if self.driver is None:
+            raise RuntimeError("a closed-loop twin rig takes joint and spindle commands, not actions")
         self.driver.set_action(v_f=v_f, n=n, a_p=a_p)
 
     def protocol_duration_s(self) -> float:
+        if self.driver is None:
+            raise RuntimeError("a closed-loop twin rig has no protocol length; give a duration")
         return float(self.driver.default_duration_s(self.hub.specimen))
+
+    @property
+    def plant(self):
+        """The twin plant (geometry for planners, truth for evaluation; never a sensor)."""
+        return self.hub.plant
 
     def describe(self) -> dict[str, Any]:
         s = self.hub.specimen
