@@ -11,7 +11,7 @@ from typing import Callable
 from schemas import SessionFormatError, load_manifest, write_json_atomic
 from schemas.rig import paper_grid
 
-from .recorder import RecordConfig, UsageError, record
+from .recorder import RecordConfig, UsageError, make_rig, record, validate_config
 
 
 @dataclass(frozen=True)
@@ -22,6 +22,7 @@ class CampaignConfig:
     seed: int = 0
     workers: int = 1
     duration_s: float | None = None
+    limit: int | None = None  # first N settings per specimen (pilot runs)
 
 
 def session_id_for(specimen: str, v_f: float, n: float, a_p: float, seed: int) -> str:
@@ -33,7 +34,7 @@ def plan(cfg: CampaignConfig) -> list[RecordConfig]:
         raise UsageError(f"unknown grid {cfg.grid!r} (available: paper)")
     runs = []
     for k, spec in enumerate(cfg.specimens):
-        for i, (v, n, a) in enumerate(paper_grid()):
+        for i, (v, n, a) in enumerate(paper_grid()[: cfg.limit]):
             seed = cfg.seed + 1000 * k + i
             runs.append(RecordConfig(out=Path(cfg.out), specimen=spec, v_f=v, n=n, a_p=a, seed=seed,
                                      duration_s=cfg.duration_s, session_id=session_id_for(spec, v, n, a, seed)))
@@ -56,8 +57,6 @@ def run_campaign(cfg: CampaignConfig, on_done: Callable[[str, str], None] | None
     """Record every planned session that is not already complete. Returns session id -> status."""
     runs = plan(cfg)
     for rc in runs:  # validate everything before recording anything
-        from .recorder import make_rig, validate_config
-
         validate_config(rc)
         make_rig(rc)
     Path(cfg.out).mkdir(parents=True, exist_ok=True)

@@ -111,7 +111,8 @@ def record_cmd(rig, specimen, protocol, v_f, n, a_p, duration, seed, realtime, s
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--workers", type=int, default=1, show_default=True, help="Parallel recorder processes.")
 @click.option("--duration", type=float, default=None, help="Seconds per run [default: each protocol's length].")
-def campaign_cmd(grid, specimens, out, seed, workers, duration):
+@click.option("--limit", type=int, default=None, help="Only the first N settings per specimen (a pilot).")
+def campaign_cmd(grid, specimens, out, seed, workers, duration, limit):
     """Record the paper's grid on every specimen; already complete sessions are kept (resumable).
 
     \b
@@ -121,7 +122,7 @@ def campaign_cmd(grid, specimens, out, seed, workers, duration):
     from .campaign import CampaignConfig, plan, run_campaign
 
     cfg = CampaignConfig(out=out, specimens=tuple(s.strip() for s in specimens.split(",") if s.strip()),
-                         grid=grid, seed=seed, workers=max(1, workers), duration_s=duration)
+                         grid=grid, seed=seed, workers=max(1, workers), duration_s=duration, limit=limit)
     try:
         total = len(plan(cfg))
         with Progress(TextColumn("[bold]campaign"), BarColumn(), TextColumn("{task.completed}/{task.total}"),

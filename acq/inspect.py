@@ -76,9 +76,11 @@ def check_session(path: Path) -> CheckReport:
     if m.status == "complete" and m.duration_s:
         fs = float(m.devices["daq"]["fs_hz"])
         n_force = len(s.force)
-        expected = int(round(m.duration_s * fs))
+        t_first = m.devices["daq"].get("t_first_ns") or m.start_ns
+        expected = int(round((m.stop_ns - t_first) * fs / 1e9))
         gaps = sum(m.counters.get("gaps", {}).values())
-        if gaps == 0 and abs(n_force - expected) > 1:
+        # a real DAQ delivers in blocks: the last block may still be in its buffer at stop
+        if gaps == 0 and not (expected - 0.15 * fs <= n_force <= expected + 1):
             faults.append(f"force.parquet: {n_force} samples, expected {expected} (rate x duration)")
         if len(s.audio) != n_force:
             faults.append(f"audio.parquet: {len(s.audio)} samples but force has {n_force}")

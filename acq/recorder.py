@@ -56,7 +56,7 @@ class RecordConfig:
     schedule: tuple[ScheduleStep, ...] = ()
     session_id: str | None = None
     overwrite: bool = False
-    block_s: float = 0.1
+    block_s: float | None = None  # loop period [s]; default 0.1 (wall clock) or 0.5 (virtual)
     flush_every_s: float = 0.5
 
     def to_dict(self) -> dict:
@@ -198,7 +198,7 @@ def _record(cfg, rig, session_id, folder, duration, clock, progress) -> RecordRe
             writer.add_event(t0, "start", {"session_id": session_id})
             writer.add_event(t0, "action", {"v_f": cfg.v_f, "n": cfg.n, "a_p": cfg.a_p, "source": "protocol"})
             t_end = t0 + int(round(duration * 1e9))
-            block_ns = int(round(cfg.block_s * 1e9))
+            block_ns = int(round((cfg.block_s or (0.1 if cfg.realtime else 0.5)) * 1e9))
             t = t0
             while t < t_end:
                 if stop.flag.is_set():

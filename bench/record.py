@@ -205,17 +205,20 @@ def bench_acquisition_cpu(seconds: float) -> None:
 
 
 def bench_twin(seconds: float) -> None:
+    """The plant alone, in the recorder's block sizes; the first run also fills the IK knot cache."""
     from twin import LineProtocol, TwinPlant, TwinRig, specimen_from_id
 
-    plant = TwinPlant(specimen_from_id("rib-01"), seed=0, rig=TwinRig())
-    driver = LineProtocol(v_f=3.0, n=20000, a_p=1.0)
-    c0 = time.process_time()
-    t = 0.0
-    while t < seconds - 1e-9:
-        t += 0.1
-        plant.advance_to(t, controller=driver)
-    cpu = time.process_time() - c0
-    print(f"twin plant, paper rig streams: {seconds / cpu:.1f}x real time on one core (target >= 50x)")
+    for label, block in (("first run, 0.5 s blocks", 0.5), ("0.5 s blocks (virtual clock)", 0.5),
+                         ("0.1 s blocks (wall clock)", 0.1)):
+        plant = TwinPlant(specimen_from_id("rib-01"), seed=0, rig=TwinRig())
+        driver = LineProtocol(v_f=3.0, n=20000, a_p=1.0)
+        c0 = time.process_time()
+        t = 0.0
+        while t < seconds - 1e-9:
+            t += block
+            plant.advance_to(t, controller=driver)
+        cpu = time.process_time() - c0
+        print(f"twin plant, paper rig streams, {label}: {seconds / cpu:.1f}x real time on one core (target >= 50x)")
 
 
 def bench_record_job(seconds: float) -> None:

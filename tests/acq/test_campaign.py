@@ -1,0 +1,45 @@
+import json
+
+from click.testing import CliRunner
+
+from acq.cli import main as acq_cli
+from schemas import load_manifest
+
+
+def test_campaign_records_the_grid_and_resumes(tmp_path):
+    args = ["campaign", "--specimens", "rib-01,rib-03", "--out", str(tmp_path), "--duration", "0.4", "--limit", "2"]
+    r = CliRunner().invoke(acq_cli, args)
+    assert r.exit_code == 0, r.output
+    index = json.loads((tmp_path / "campaign.json").read_text())
+    ids = sorted(index["sessions"])
+    assert ids == ["rib-01_line_vf1_n15000_ap0.5_s0", "rib-01_line_vf2_n15000_ap0.5_s1",
+                   "rib-03_line_vf1_n15000_ap0.5_s1000", "rib-03_line_vf2_n15000_ap0.5_s1001"]
+    m = load_manifest(tmp_path / ids[1])
+    assert (m.protocol["v_f"], m.protocol["n"], m.protocol["a_p"]) == (2.0, 15000.0, 0.5)
+    # an interrupted session is recorded again, complete ones are kept
+    kept = tmp_path / ids[0] / "force.parquet"
+    before = kept.stat().st_mtime_ns
+    mp = tmp_path / ids[2] / "session.json"
+    d = json.loads(mp.read_text())
+    d["status"] = "recording"
+    mp.write_text(json.dumps(d))
+    r = CliRunner().invoke(acq_cli, args)
+    assert r.exit_code == 0, r.output
+    index = json.loads((tmp_path / "campaign.json").read_text())
+    assert index["sessions"][ids[0]] == "complete (kept)" and index["sessions"][ids[2]] == "complete"
+    assert kept.stat().st_mtime_ns == before and load_manifest(tmp_path / ids[2]).status == "complete"
+
+
+def test_campaign_refuses_bad_specimen_before_recording(tmp_path):
+    r = CliRunner().invoke(acq_cli, ["campaign", "--specimens", "rib-01,femur-2", "--out", str(tmp_path / "c")])
+    assert r.exit_code == 2 and "femur-2" in r.output
+    assert not (tmp_path / "c").exists()
+
+
+def test_twin_report_prints_the_grid_and_writes_a_plot(tmp_path):
+    out = tmp_path / "grid.png"
+    r = CliRunner().invoke(acq_cli, ["twin-report", "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    assert out.stat().st_size > 10_000 and out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "30000" in r.output and "dT cort [C]" in r.output and "F canc [N]" in r.output
+    assert sum(1 for line in r.output.splitlines() if line.count("│") == 8) == 60  # the 60 settings
