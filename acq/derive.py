@@ -6,7 +6,6 @@ read at the last whole chunk. Tables go to temporary names, then are renamed.
 
 from __future__ import annotations
 
-import json
 import os
 from collections import defaultdict
 from dataclasses import dataclass, field

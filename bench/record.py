@@ -26,8 +26,16 @@ import numpy as np  # noqa: E402
 
 from acq.clock import WallClock  # noqa: E402
 from acq.devices.base import (  # noqa: E402
-    AnalogBlock, AnalogChannel, DaqDevice, RobotBlock, RobotState, Spindle, SpindleBlock, ThermalCamera,
-    ThermalFrame)
+    AnalogBlock,
+    AnalogChannel,
+    DaqDevice,
+    RobotBlock,
+    RobotState,
+    Spindle,
+    SpindleBlock,
+    ThermalCamera,
+    ThermalFrame,
+)
 from acq.recorder import RecordConfig, record  # noqa: E402
 from acq.rig import Rig  # noqa: E402
 
@@ -91,54 +99,48 @@ class FrameCamera(ThermalCamera):
         return out
 
 
-class StateRobot(RobotState):
+class _Ticker:
+    """Emits 100 Hz state rows as wall time passes."""
+
     rate_hz = 100.0
 
+    def start(self, clock):
+        super().start(clock)
+        self._t0, self._k = clock.now_ns(), 0
+
+    def describe(self):
+        return {"backend": "bench", "rate_hz": self.rate_hz}
+
+    def _due(self) -> np.ndarray:
+        due = int((self.clock.now_ns() - self._t0) * self.rate_hz / 1e9)
+        t = self._t0 + ((self._k + np.arange(max(0, due - self._k))) * 1e7).astype(np.int64)
+        self._k = max(self._k, due)
+        return t
+
+
+class StateRobot(_Ticker, RobotState):
     def command_joints(self, q_rad):
         pass
 
     def latest_q(self):
         return np.zeros(7)
 
-    def start(self, clock):
-        super().start(clock)
-        self._t0, self._k = clock.now_ns(), 0
-
-    def describe(self):
-        return {"backend": "bench", "rate_hz": 100.0}
-
     def read(self):
-        due = int((self.clock.now_ns() - self._t0) * self.rate_hz / 1e9)
-        m = due - self._k
-        if m <= 0:
+        t = self._due()
+        if not len(t):
             return []
-        t = self._t0 + ((self._k + np.arange(m)) * 1e7).astype(np.int64)
-        self._k = due
-        z7, z3 = np.zeros((m, 7)), np.zeros((m, 3))
-        return [RobotBlock(t, z7, z7, z3, np.tile([0, 0, 0, 1.0], (m, 1)), z3)]
+        z7, z3 = np.zeros((len(t), 7)), np.zeros((len(t), 3))
+        return [RobotBlock(t, z7, z7, z3, np.tile([0, 0, 0, 1.0], (len(t), 1)), z3)]
 
 
-class StateSpindle(Spindle):
-    rate_hz = 100.0
-
-    def start(self, clock):
-        super().start(clock)
-        self._t0, self._k = clock.now_ns(), 0
-
+class StateSpindle(_Ticker, Spindle):
     def set_speed(self, n_rpm):
         pass
 
-    def describe(self):
-        return {"backend": "bench", "rate_hz": 100.0}
-
     def read(self):
-        due = int((self.clock.now_ns() - self._t0) * self.rate_hz / 1e9)
-        m = due - self._k
-        if m <= 0:
-            return []
-        t = self._t0 + ((self._k + np.arange(m)) * 1e7).astype(np.int64)
-        self._k = due
-        return [SpindleBlock(t, np.full(m, 2e4), np.full(m, 2e4), np.zeros(m, bool))]
+        t = self._due()
+        m = len(t)
+        return [SpindleBlock(t, np.full(m, 2e4), np.full(m, 2e4), np.zeros(m, bool))] if m else []
 
 
 class FullRateRig(Rig):
@@ -179,8 +181,8 @@ def bench_full_rate(seconds: float) -> None:
 
 def bench_acquisition_cpu(seconds: float) -> None:
     """CPU share of the live loop and writer only (no Parquet derivation)."""
-    from acq.writer import McapSessionWriter
     from acq.recorder import _drain
+    from acq.writer import McapSessionWriter
 
     with tempfile.TemporaryDirectory() as tmp:
         rig = FullRateRig()

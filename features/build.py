@@ -131,6 +131,22 @@ def _build_one(folder: str, out: str, spec_dict: dict) -> tuple[str, str, int, d
     return df["session_id"][0], str(final.relative_to(out)), df.height, info
 
 
+def _run_all(todo, out: str, spec_dict: dict, workers: int):
+    """Yield ``(item, result or exception)`` for each session, in worker processes when ``workers > 1``."""
+    if workers <= 1:
+        for item in todo:
+            try:
+                yield item, _build_one(str(item[0]), out, spec_dict)
+            except Exception as exc:  # noqa: BLE001 - the caller sorts data faults from bugs
+                yield item, exc
+        return
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        futs = {pool.submit(_build_one, str(item[0]), out, spec_dict): item for item in todo}
+        for fut in as_completed(futs):
+            exc = fut.exception()
+            yield futs[fut], exc if exc is not None else fut.result()
+
+
 def build_dataset(cfg: BuildConfig, on_progress: Callable[[str, str], None] | None = None) -> BuildReport:
     """Build or update the dataset at ``cfg.out`` from every session under ``cfg.sessions``."""
     spec = cfg.spec
@@ -176,29 +192,17 @@ def build_dataset(cfg: BuildConfig, on_progress: Callable[[str, str], None] | No
         report.latency_s[folder.name] = info["latency_s"]
 
     errors = (SessionFormatError, ValueError, KeyError, OSError)
-    if cfg.workers <= 1:
-        for f, digest in todo:
-            try:
-                done(f, digest, _build_one(str(f), str(out), spec.to_dict()))
-                status = "built"
-            except errors as exc:
-                report.skipped[f.name] = str(exc)
-                status = "skipped"
-            if on_progress:
-                on_progress(f.name, status)
-    else:
-        with ProcessPoolExecutor(max_workers=cfg.workers) as pool:
-            futs = {pool.submit(_build_one, str(f), str(out), spec.to_dict()): (f, d) for f, d in todo}
-            for fut in as_completed(futs):
-                f, digest = futs[fut]
-                try:
-                    done(f, digest, fut.result())
-                    status = "built"
-                except errors as exc:
-                    report.skipped[f.name] = str(exc)
-                    status = "skipped"
-                if on_progress:
-                    on_progress(f.name, status)
+    for (f, digest), outcome in _run_all(todo, str(out), spec.to_dict(), cfg.workers):
+        if isinstance(outcome, errors):
+            report.skipped[f.name] = str(outcome)
+            status = "skipped"
+        elif isinstance(outcome, BaseException):
+            raise outcome
+        else:
+            done(f, digest, outcome)
+            status = "built"
+        if on_progress:
+            on_progress(f.name, status)
     manifest = {
         "format": DATASET_FORMAT,
         "software_version": SOFTWARE_VERSION,

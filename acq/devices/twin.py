@@ -14,8 +14,20 @@ import numpy as np
 from twin import LineProtocol, TwinPlant, specimen_from_id
 from twin import TwinRig as TwinRigParams
 
-from ..devices.base import (AnalogBlock, AnalogChannel, DaqDevice, Device, FrameTruth, RobotBlock, RobotState, Spindle,
-                            SpindleBlock, ThermalCamera, ThermalFrame, TruthBlock)
+from ..devices.base import (
+    AnalogBlock,
+    AnalogChannel,
+    DaqDevice,
+    Device,
+    FrameTruth,
+    RobotBlock,
+    RobotState,
+    Spindle,
+    SpindleBlock,
+    ThermalCamera,
+    ThermalFrame,
+    TruthBlock,
+)
 from ..rig import Rig
 
 LAYER_NAMES = {0: "air", 1: "cortical", 2: "cancellous", 3: "diploe"}

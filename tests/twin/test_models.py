@@ -7,7 +7,9 @@ from twin.geometry import CANCELLOUS, CORTICAL
 
 
 def test_force_rises_with_depth_and_feed_falls_with_speed():
-    f = lambda v, n, a: float(cutting.mean_forces(v, n, a, 1.0)["f_mag"])
+    def f(v, n, a):
+        return float(cutting.mean_forces(v, n, a, 1.0)["f_mag"])
+
     assert f(3, 20000, 0.5) < f(3, 20000, 1.0) < f(3, 20000, 1.5)
     assert f(1, 20000, 1.0) < f(3, 20000, 1.0) < f(5, 20000, 1.0)
     assert f(3, 15000, 1.0) > f(3, 25000, 1.0) > f(3, 30000, 1.0)

@@ -95,7 +95,7 @@ def test_spectral_entropy_differs_between_layers(line_run):
     p = physical(b, RIG)[:, 6]
     audio = p[: p.size // 5120 * 5120].reshape(-1, 5120)  # 100 ms windows
     lay = b.layer[: audio.shape[0] * 10].reshape(-1, 10)
-    ent = {k: [_entropy(w) for w, l in zip(audio, lay) if np.all(l == k)] for k in (1, 2)}
+    ent = {k: [_entropy(w) for w, lw in zip(audio, lay) if np.all(lw == k)] for k in (1, 2)}
     assert len(ent[1]) >= 3 and len(ent[2]) >= 20
     assert np.mean(ent[2]) - np.mean(ent[1]) > 0.1
 

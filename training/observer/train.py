@@ -24,7 +24,7 @@ class ObserverConfig:
     """Everything one observer training run depends on (saved into the bundle's config.json).
 
     ``history`` is H in rows (40 rows = 2 s at the 50 ms hop). ``modality``: ``both``, ``force``
-    (observer columns starting with ``f_``) or ``sound`` (all other observer columns).
+    or ``sound`` (the dataset manifest's ``observer_modalities``; see ``training.dataset.modality_columns``).
     """
 
     dataset: str
