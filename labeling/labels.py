@@ -42,8 +42,9 @@ class LabelConfig:
     shank_radius_mm: float = 2.6  # the cutter shank plus a margin
     shank_length_mm: float = 25.0
     min_visible_px: int = 12
-    saline_tolerance_k: float = 0.3
-    saline_core_px: int = 12
+    saline_tolerance_k: float = 0.2  # 4 x the camera's NETD
+    saline_core_px: int = 20
+    saline_region_fraction: float = 0.15  # or this much of the visible region reads the saline
     saline_search_mm: float = 9.0
     plausible_k: tuple[float, float] = (-3.0, 150.0)
     max_cooling_per_s: float = 1.5  # fraction of the rise lost per second, well above bone's ~0.8
@@ -199,8 +200,12 @@ def _region_stats(temp, cam: CameraModel, surface_pt, tip, axis, saline_c, cfg: 
         return np.nan, np.nan, "out_of_view"
     visible = region  # shank pixels are cold: they never reach the hottest k
     if saline_c is not None:
+        # a splash is a filled blob at the saline's temperature; the shank (cool steel, low
+        # emissivity) can read the same, so only the blob's core outside the shank's silhouette counts
         wet = np.abs(crop - saline_c) <= cfg.saline_tolerance_k
-        if binary_erosion(wet, iterations=1).sum() >= cfg.saline_core_px:
+        core = binary_erosion(wet, iterations=2)
+        seen = region & ~shank
+        if (core & ~shank).sum() >= cfg.saline_core_px or wet[seen].mean() >= cfg.saline_region_fraction:
             return np.nan, np.nan, "occluded"
     vals = crop[visible]
     k = min(cfg.top_k, vals.size)

@@ -32,6 +32,8 @@ LAMBDA_PRE_MM = 0.6
 SIGMA_MM = 1.4
 #: half width of the uniformly fresh groove floor [mm]
 FLOOR_MM = 1.0
+#: fewer visible pixels of the freshly exposed floor than this under saline: the frame is occluded
+FRESH_MIN_PX = 8
 #: cutter shank: visible length [m], radius [m], emissivity (polished steel)
 SHANK_LEN_M, SHANK_RADIUS_M, SHANK_EMISSIVITY = 0.025, 0.0018, 0.3
 SALINE_EMISSIVITY = 0.96
@@ -133,21 +135,25 @@ class IrRenderer:
 
     # ---- rendering ---------------------------------------------------------------------------
     def _disc(self, frame: np.ndarray, u: float, v: float, r_px: float, value: int,
-              u2: float | None = None, v2: float | None = None) -> None:
-        """Fill pixels within r_px of the segment (u, v)-(u2, v2) (a disc if u2 is None)."""
+              u2: float | None = None, v2: float | None = None) -> np.ndarray:
+        """Fill pixels within r_px of the segment (u, v)-(u2, v2) (a disc if u2 is None); return their
+        flat indices."""
         h, w = self.shape
         u2 = u if u2 is None else u2
         v2 = v if v2 is None else v2
         u0, u1 = int(max(0, np.floor(min(u, u2) - r_px))), int(min(w, np.ceil(max(u, u2) + r_px) + 1))
         v0, v1 = int(max(0, np.floor(min(v, v2) - r_px))), int(min(h, np.ceil(max(v, v2) + r_px) + 1))
         if u0 >= u1 or v0 >= v1:
-            return
+            return np.zeros(0, dtype=np.int64)
         vv, uu = np.ogrid[v0:v1, u0:u1]
         du, dv = u2 - u, v2 - v
         seg2 = du * du + dv * dv
         tt = np.clip(((uu - u) * du + (vv - v) * dv) / seg2, 0, 1) if seg2 > 0 else 0.0
         dist2 = (uu - u - tt * du) ** 2 + (vv - v - tt * dv) ** 2
-        frame[v0:v1, u0:u1][dist2 <= r_px * r_px] = value
+        inside = dist2 <= r_px * r_px
+        frame[v0:v1, u0:u1][inside] = value
+        iv, iu = np.nonzero(inside)
+        return ((iv + v0) * w + iu + u0).astype(np.int64)
 
     def render(self, frame_index: int, t_s: float, tip_w: np.ndarray, axis_w: np.ndarray,
                s_tool: float, direction: float, dt_now: float, cutting: bool) -> tuple[np.ndarray, bool]:
@@ -175,6 +181,10 @@ class IrRenderer:
                 r_mm = (r_mm + circ / 2) % circ - circ / 2
             near = r_mm >= -(EXPOSE_MM + HOLD_MM)
             warm |= near & (r_mm < 5 * LAMBDA_PRE_MM)
+        fresh = np.zeros(0, dtype=np.int64)  # pixels of the freshly exposed groove floor
+        if cutting:
+            band = (r_mm >= -EXPOSE_MM - 0.5) & (r_mm <= 0.0) & (self.roi_lat > 0.99)
+            fresh = self.roi[band]
         sel = np.flatnonzero(warm)
         if sel.size:
             b = self.roi_bin[sel]
@@ -190,17 +200,24 @@ class IrRenderer:
         frame = frame.reshape(self.shape)
         u, v, z = project(rig, tip_w)
         occluded = False
+        wet = np.zeros(0, dtype=np.int64)
         if z > 0:
             ep = self.active_episode(t_s)
             if ep is not None:
-                occluded = True
                 centre = tip_w + np.array([ep[3], ep[4], 0.0]) * 1e-3
                 uc, vc, zc = project(rig, centre)
                 water = np.rint(64 * apparent_k(rig.saline_temp_c + 273.15, SALINE_EMISSIVITY, tr))
-                self._disc(frame, float(uc), float(vc), rig.ir_fx_px * ep[2] * 1e-3 / zc, int(water))
+                wet = self._disc(frame, float(uc), float(vc), rig.ir_fx_px * ep[2] * 1e-3 / zc, int(water))
+                occluded = wet.size > 0
             top = tip_w + SHANK_LEN_M * axis_w
             ut, vt, _ = project(rig, top)
             t_shank = self.t_amb_k + 0.3 * dt_now
             val = int(np.rint(64 * apparent_k(t_shank, SHANK_EMISSIVITY, tr)))
-            self._disc(frame, float(u), float(v), rig.ir_fx_px * SHANK_RADIUS_M / z, val, float(ut), float(vt))
+            shank = self._disc(frame, float(u), float(v), rig.ir_fx_px * SHANK_RADIUS_M / z, val, float(ut),
+                               float(vt))
+            if occluded and fresh.size:
+                # during a cut: occluded when the saline leaves less than FRESH_MIN_PX of the freshly
+                # exposed floor in view
+                seen = np.setdiff1d(fresh, shank)
+                occluded = int((~np.isin(seen, wet)).sum()) < FRESH_MIN_PX
         return frame, occluded

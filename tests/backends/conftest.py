@@ -1,0 +1,21 @@
+import os
+
+os.environ.setdefault("GRPC_VERBOSITY", "NONE")
+
+import pytest  # noqa: E402
+
+PAPER_CHANNELS = [dict(name=n, physical=f"ai{i}", unit=u, volts_per_unit=v) for i, (n, u, v) in enumerate(zip(
+    ("fx", "fy", "fz", "mx", "my", "mz", "p"), ("N",) * 3 + ("N m",) * 3 + ("Pa",), (0.1,) * 3 + (0.5,) * 3 + (0.05,)))]
+
+
+@pytest.fixture
+def channels():
+    return [dict(c) for c in PAPER_CHANNELS]
+
+
+@pytest.fixture
+def sine_server():
+    from acq.devices.daq_grpc_server import TwinDaqServer
+
+    with TwinDaqServer(source="sine", lifetime_s=20) as srv:
+        yield srv

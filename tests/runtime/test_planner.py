@@ -1,0 +1,76 @@
+"""Eqs. 13-15, C0 continuity at re-plans (< 1 um), quaternion hemisphere consistency, rejection."""
+
+import numpy as np
+import pytest
+
+from acq.devices.twin import TwinRig
+from runtime.planner import LinePlanner, SpiralPlanner, blending_coefficient, depth_function, interpolate_contours
+
+
+def test_eq13_15_pure():
+    phi = np.array([0.0, np.pi, 2 * np.pi])
+    d = depth_function(phi, 0.5, 1.0, 0.0)
+    assert np.allclose(d, [0.5, 1.0, 1.5])
+    a = blending_coefficient(d, np.array([2.0, 2.0, 1.0]))
+    assert np.allclose(a, [0.25, 0.5, 1.0])
+    assert blending_coefficient(1.0, 0.0, eps=1e-3) == 1.0
+    rho, z = interpolate_contours(np.array([0.0, 0.5, 1.0]), 10.0, 0.0, 9.0, -3.0)
+    assert np.allclose(rho, [10, 9.5, 9]) and np.allclose(z, [0, -1.5, -3])
+
+
+@pytest.fixture(scope="module")
+def skull():
+    rig = TwinRig("skull-a", seed=0, protocol="closed_loop")
+    p = rig.plant
+    return SpiralPlanner(p.geo.contours, p.bone_to_world(np.zeros(3)) * 1e3, p.geo.spec.curvature_radius_mm), p
+
+
+def test_spiral_constant_pitch_and_bounds(skull):
+    sp, plant = skull
+    w = sp.spiral(0.0, 0.0, 1.0)
+    phi = w.phase
+    _, z_o, _, z_i = plant.geo.contours(phi)
+    depth = z_o - w.bone_mm[:, 2]
+    early = (phi < 2 * np.pi) & (depth < (z_o - z_i) - 1e-9)
+    assert np.allclose(depth[early], phi[early] / (2 * np.pi) * 1.0, atol=1e-9)  # P per revolution
+    assert np.all(w.bone_mm[:, 2] >= z_i - 1e-9)  # never below the inner contour
+    assert np.allclose(w.bone_mm[-50:, 2], z_i[-50:])  # ends on the inner table
+    assert np.all(np.sum(w.quat[1:] * w.quat[:-1], axis=1) > 0)  # hemisphere-consistent
+
+
+def test_spiral_replan_is_c0_and_hemisphere_consistent(skull):
+    sp, _ = skull
+    w = sp.spiral(0.0, 0.0, 1.0)
+    for i in (600, 1500):
+        u = 0.37
+        p_ref = (1 - u) * w.bone_mm[i] + u * w.bone_mm[i + 1]
+        q_ref = w.quat[i]
+        new = sp.replan(p_ref, 0.5, cutting=True, phi_hint=float(w.phase[i]))
+        assert not isinstance(new, str)
+        assert np.linalg.norm(new.bone_mm[0] - p_ref) * 1e3 < 1.0  # micrometres
+        assert new.quat[0] @ q_ref > 0.9999
+        assert np.all(np.sum(new.quat[1:] * new.quat[:-1], axis=1) > 0)
+        steps = np.linalg.norm(np.diff(new.bone_mm, axis=0), axis=1)
+        assert steps.max() < 0.2  # no jumps along the re-planned path
+
+
+def test_spiral_rejects_without_clearance(skull):
+    sp, plant = skull
+    phi = 1.0
+    _, _, _, z_i = plant.geo.contours(np.array([phi]))
+    rho = plant.geo.spec.crani_radius_mm
+    p = np.array([rho * np.cos(phi), rho * np.sin(phi), z_i[0] + 0.1])
+    r = sp.replan(p, 1.0, cutting=True, phi_hint=phi)
+    assert isinstance(r, str) and "clearance" in r
+
+
+def test_line_replan_c0():
+    lp = LinePlanner(20.0, np.array([500.0, 0.0, 300.0]))
+    w = lp.initial(np.array([-12.0, 0.0, 3.0]), 1.0)
+    assert w.bone_mm[-1, 2] == -1.0 and w.bone_mm[0, 0] == -12.0
+    p = np.array([5.03, 0.0, -1.0])
+    new = lp.replan(p, 1.5, cutting=True)
+    assert np.linalg.norm(new.bone_mm[0] - p) < 1e-9
+    assert new.bone_mm[-1, 2] == -1.5
+    assert np.abs(np.diff(new.bone_mm[:, 2])).max() <= 0.5 * 0.1 + 1e-9  # ramp slope
+    assert isinstance(lp.replan(p, 3.0, cutting=True), str)

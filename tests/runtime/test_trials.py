@@ -1,0 +1,165 @@
+"""Closed-loop trials on the twin: session format, feed tracking, bundle refusal, fault injection, CLI."""
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import polars as pl
+import pytest
+from click.testing import CliRunner
+
+from runtime.config import TrialConfig
+from runtime.trial import RuntimeDataError, load_bundles, run_trial
+
+
+def cfg_for(bundles_dir, out, **kw):
+    obs, pol = bundles_dir
+    return TrialConfig(policy=pol, observer=obs, out=out, specimen="rib-02", **kw)
+
+
+@pytest.fixture(scope="module")
+def constant_trial(bundles_dir, bundles, tmp_path_factory):
+    cfg = cfg_for(bundles_dir, tmp_path_factory.mktemp("trials"))
+    return cfg, run_trial(cfg, bundles, 0, constant=True)
+
+
+def test_trial_is_a_session_with_summary(constant_trial, bundles):
+    from acq.inspect import check_session
+    from features.build import session_rows
+
+    cfg, s = constant_trial
+    folder = Path(cfg.out) / s["session"]
+    assert s["completed"] and not s["dura_breach"] and s["policy"] == "constant"
+    for key in ("specimen", "protocol", "seed", "repeat", "max_force", "max_dT", "max_dT_hat", "time_over_force_s",
+                "time_over_dT_s", "return", "duration_s", "interventions"):
+        assert key in s
+    assert json.loads((folder / "summary.json").read_text())["session"] == s["session"]
+    assert s["max_force"] > 5.0 and s["max_dT"] > 1.0  # it really cut bone
+    rep = check_session(folder)
+    assert rep.ok, rep.faults
+    ev = pl.read_parquet(folder / "events.parquet")
+    assert {"action", "belief", "start", "stop"} <= set(ev["kind"].to_list())
+    rows, _ = session_rows(folder, bundles.spec)
+    assert rows.height > 100
+
+
+def test_servo_tracks_commanded_feed_on_twin(constant_trial, bundles):
+    cfg, s = constant_trial
+    folder = Path(cfg.out) / s["session"]
+    r = pl.read_parquet(folder / "robot.parquet")
+    t = (r["t_ns"].to_numpy() - r["t_ns"][0]) / 1e9
+    x = r["x"].to_numpy() * 1e3
+    v = np.gradient(x, t)
+    v_f = bundles.policy.constant_action[0]
+    steady = np.abs(v - v_f) < 0.5 * v_f
+    assert steady.sum() > 300  # several seconds of cutting at the feed
+    # mean measured feed over the steady cut within 3 % of the commanded feed despite lag and jitter
+    idx = np.flatnonzero(steady)
+    mid = idx[len(idx) // 5: -len(idx) // 5]
+    assert abs((x[mid[-1]] - x[mid[0]]) / (t[mid[-1]] - t[mid[0]]) - v_f) < 0.03 * v_f
+
+
+def test_refuses_bundle_with_other_feature_spec(bundles_dir, tmp_path):
+    from features import FeatureSpec
+
+    other = FeatureSpec(window_s=0.2)
+    with pytest.raises(RuntimeDataError, match="refusing"):
+        load_bundles(cfg_for(bundles_dir, tmp_path), spec=other)
+
+
+class _NanObserver:
+    """Observer whose output turns NaN once ``t_rel() > t_on_s`` (a NaN burst)."""
+
+    def __init__(self, inner, t_rel, t_on_s):
+        self.inner, self.t_rel, self.t_on = inner, t_rel, t_on_s
+        self.input_columns, self.history = inner.input_columns, inner.history
+
+    def predict_latest(self, h):
+        return float("nan") if self.t_rel() > self.t_on else self.inner.predict_latest(h)
+
+
+def _inject(kind, t_fault_s=3.0):
+    def wrap(rig, decision):
+        state = {}
+
+        def t_rel():
+            c = rig.daq.clock
+            state.setdefault("t0", c.now_ns())
+            return (c.now_ns() - state["t0"]) / 1e9
+
+        read, cmd = rig.daq.read, rig.robot.command_joints
+        scale = np.array([c.scale for c in rig.daq.channels])
+        if kind == "dropout":
+            rig.daq.read = lambda: [] if t_rel() > t_fault_s else read()
+        elif kind == "frozen":
+            def frozen():
+                blocks = read()
+                if t_rel() > t_fault_s:
+                    for b in blocks:
+                        b.codes[:] = state.setdefault("codes", b.codes[0].copy())
+                return blocks
+            rig.daq.read = frozen
+        elif kind == "inclusion":
+            def hard():
+                blocks = read()
+                if t_rel() > t_fault_s:
+                    for b in blocks:
+                        b.codes[:, 2] = np.clip(b.codes[:, 2] + 80.0 / scale[2], -32768, 32767).astype(np.int16)
+                return blocks
+            rig.daq.read = hard
+        elif kind == "robot_lag":
+            rig.robot.command_joints = lambda q: None if t_fault_s < t_rel() < t_fault_s + 1.5 else cmd(q)
+        elif kind == "nan":
+            decision.observer = _NanObserver(decision.observer, t_rel, t_fault_s)
+        rig.daq.start = _wrap_start(rig.daq.start, state)
+
+    return wrap
+
+
+def _wrap_start(start, state):
+    def s(clock):
+        start(clock)
+        state["t0"] = clock.now_ns()
+    return s
+
+
+@pytest.mark.parametrize("kind,cause", [("dropout", "daq_stale"), ("frozen", "daq_frozen"), ("nan", "decision"),
+                                        ("inclusion", "force"), ("robot_lag", "tracking")])
+def test_fault_injection_ends_safe(kind, cause, bundles_dir, bundles, tmp_path):
+    cfg = cfg_for(bundles_dir, tmp_path, max_duration_s=30.0)
+    s = run_trial(cfg, bundles, 0, constant=True, wrap=_inject(kind))
+    assert not s["completed"]
+    assert s["end_reason"] == cause
+    causes = [(i["cause"], i["action"]) for i in s["interventions"]]
+    assert (cause, "retract") in causes
+    assert s["duration_s"] < 6.0  # stopped soon after the fault at 3 s
+    folder = Path(cfg.out) / s["session"]
+    ev = pl.read_parquet(folder / "events.parquet").filter(pl.col("kind") == "safety")
+    assert any(json.loads(d)["cause"] == cause for d in ev["detail"])
+    sp = pl.read_parquet(folder / "spindle.parquet")
+    assert sp["n_cmd"][-1] == 0.0  # spindle stopped
+    r = pl.read_parquet(folder / "robot.parquet")
+    z_cmd = r["z_cmd"].to_numpy()
+    assert z_cmd[-1] > z_cmd[-60:].min() + 1e-3 or kind == "robot_lag"  # retracted upwards
+
+
+def test_cli_run_and_compare(bundles_dir, tmp_path):
+    from runtime.cli import main
+
+    obs, pol = bundles_dir
+    out = tmp_path / "t"
+    runner = CliRunner()
+    r = runner.invoke(main, ["run", "--policy", str(pol), "--observer", str(obs), "--trials", "2", "--constant",
+                             "--out", str(out), "--max-duration", "6"])
+    assert r.exit_code == 0, r.output
+    r = runner.invoke(main, ["compare", str(out), "--json"])
+    assert r.exit_code == 0, r.output
+    res = json.loads(r.output)
+    assert res["max_force"]["n"] == 2 and set(res["return"]) == {"learned", "constant", "p", "n"}
+    assert list((out / "figures").glob("*.png"))
+    r = runner.invoke(main, ["run", "--policy", str(tmp_path / "nope"), "--observer", str(obs), "--out", str(out)])
+    assert r.exit_code == 2 and r.output.startswith("error:")
+    r = runner.invoke(main, ["compare", str(tmp_path / "empty_missing")])
+    assert r.exit_code == 1
+    assert "Examples" in runner.invoke(main, ["run", "--help"]).output
