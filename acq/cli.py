@@ -49,7 +49,8 @@ def main() -> None:
 
 
 @main.command("record")
-@click.option("--rig", default="twin", show_default=True, help="Rig: 'twin' (the digital twin).")
+@click.option("--rig", default="twin", show_default=True,
+              help="'twin' (the digital twin) or a rig file, e.g. data/rigs/paper.toml.")
 @click.option("--specimen", default="rib-01", show_default=True, help="Specimen id (rib-* or skull-*).")
 @click.option("--protocol", default="line", show_default=True, help="Cutting protocol.")
 @click.option("--vf", "v_f", type=float, default=3.0, show_default=True, help="Feed rate [mm/s].")
@@ -227,6 +228,11 @@ def twin_report_cmd(out, seed):
     twin_report(Path(out), seed=seed)
     click.echo(str(out))
 
+
+from .cli_rig import rig_group, twin_daq_server_cmd  # noqa: E402  (real-rig commands)
+
+main.add_command(rig_group)
+main.add_command(twin_daq_server_cmd)
 
 if __name__ == "__main__":
     main()

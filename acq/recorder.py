@@ -111,6 +111,15 @@ def validate_config(cfg: RecordConfig) -> None:
 
 
 def make_rig(cfg: RecordConfig) -> Rig:
+    """``twin`` (the embedded default) or a TOML rig file (``data/rigs/paper.toml``)."""
+    if str(cfg.rig).endswith(".toml"):
+        from .real_rig import RigFromFile
+        from .rigfile import RigFileError
+
+        try:
+            return RigFromFile(cfg.rig, specimen=cfg.specimen, seed=cfg.seed)
+        except (RigFileError, OSError) as exc:
+            raise UsageError(str(exc)) from None
     if cfg.rig == "twin":
         from .devices.twin import TwinRig
 
@@ -118,7 +127,7 @@ def make_rig(cfg: RecordConfig) -> Rig:
             return TwinRig(cfg.specimen, seed=cfg.seed, v_f=cfg.v_f, n=cfg.n, a_p=cfg.a_p, protocol=cfg.protocol)
         except ValueError as exc:
             raise UsageError(str(exc)) from None
-    raise UsageError(f"unknown rig {cfg.rig!r} (available: twin)")
+    raise UsageError(f"unknown rig {cfg.rig!r} (use 'twin' or a rig file such as data/rigs/paper.toml)")
 
 
 class _Stop:
@@ -151,7 +160,7 @@ def record(cfg: RecordConfig, progress: Callable[[Progress], None] | None = None
             raise UsageError(f"session folder {folder} exists (use --overwrite to replace it)")
         shutil.rmtree(folder)
     duration = float(cfg.duration_s or rig.protocol_duration_s())
-    clock: Clock = WallClock() if cfg.realtime else VirtualClock()
+    clock: Clock = WallClock() if (cfg.realtime or rig.needs_wall_clock) else VirtualClock()
     try:
         folder.mkdir(parents=True)
     except OSError as exc:
@@ -223,9 +232,18 @@ def _record(cfg, rig, session_id, folder, duration, clock, progress) -> RecordRe
                                       writer.file_bytes / 1e6))
         except (WriterError, OSError) as exc:
             error = f"I/O error while recording: {exc}"
-        except DeviceError as exc:
-            error = f"device error: {exc}"
+        except DeviceError as exc:  # a device lost mid-run: keep the rest, close as incomplete
             stopped_early = True
+            message = f"device lost: {exc}"
+            log.error("%s; the other streams are kept and the session is closed as incomplete", message)
+            manifest.notes.append(message)
+            try:
+                for dev in rig.devices:
+                    for kind, level, detail in dev.counters.take_events():
+                        writer.add_event(clock.now_ns(), kind, {"device": dev.family, **detail}, level)
+                writer.add_event(clock.now_ns(), "error", {"message": message}, "error")
+            except WriterError as werr:
+                error = f"I/O error while recording: {werr}"
         finally:
             for dev in rig.devices:
                 try:

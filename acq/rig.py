@@ -18,6 +18,7 @@ class Rig(ABC):
     robot: RobotState
     spindle: Spindle
     truth: Device | None = None
+    needs_wall_clock: bool = False  # real devices acquire in real time: the session runs on the wall clock
 
     @property
     def devices(self) -> list[Device]:

@@ -38,8 +38,8 @@ def raw_to_celsius(raw, *, emissivity: float = 0.95, reflected_temp_k: float = 2
 
     Examples
     --------
-    >>> float(raw_to_celsius(np.array([int(310.15 * 64)]), emissivity=1.0)[0].round(2))
-    37.0
+    >>> float(raw_to_celsius(np.array([19850]), emissivity=1.0)[0].round(3))  # 19850 / 64 K
+    37.006
     """
     if not 0.0 < emissivity <= 1.0:
         raise ValueError(f"emissivity must be in (0, 1], got {emissivity}")

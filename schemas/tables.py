@@ -93,6 +93,7 @@ EVENT_KINDS: tuple[str, ...] = (
     "error",
     "device",
     "note",
+    "belief",
 )
 
 

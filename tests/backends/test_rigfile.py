@@ -80,3 +80,41 @@ def test_rig_check_and_a_recording_through_the_twin_daq_server(tmp_path):
     assert res.error is None and res.manifest.status == "complete"
     assert res.manifest.devices["daq"]["backend"] == "nidaqmx"
     assert res.manifest.counters["samples"]["force"] >= 0.5 * 51200 * 0.8
+
+
+def test_unplugged_daq_mid_recording_keeps_a_valid_incomplete_session(tmp_path):
+    """The DAQ server goes away 1 s into a 4 s recording: the session closes as incomplete, exit 1,
+    with the loss in the log and the events; what was recorded stays valid."""
+    from acq.cli import main as acq_cli
+    from acq.devices.daq_grpc_server import TwinDaqServer
+    from schemas import open_session
+
+    text = (RIGS / "twin.toml").read_text()
+    srv = TwinDaqServer(source="twin", lifetime_s=20).start()
+    try:
+        path = tmp_path / "mixed.toml"
+        path.write_text(text.replace('backend = "twin"\nfs_hz = 51200',
+                                     f'backend = "nidaqmx"\naddress = "{srv.address}"\nfs_hz = 51200'))
+        import threading
+        import time
+
+        def unplug():  # once the recorder has read about a second of data
+            t_end = time.monotonic() + 30
+            while srv.calls["ReadAnalogF64"] < 10 and time.monotonic() < t_end:
+                time.sleep(0.02)
+            srv.stop()
+
+        threading.Thread(target=unplug, daemon=True).start()
+        res = CliRunner().invoke(acq_cli, ["record", "--rig", str(path), "--duration", "4", "--out",
+                                           str(tmp_path / "s"), "--session-id", "unplugged", "--quiet"])
+    finally:
+        srv.stop()
+    assert res.exit_code == 1, res.output
+    s = open_session(tmp_path / "s" / "unplugged")
+    assert s.manifest.status == "incomplete"
+    assert any("device lost" in n for n in s.manifest.notes)
+    kinds = s.events["kind"].to_list()
+    assert "error" in kinds and kinds[-1] == "stop"
+    assert 0.3 * 51200 < len(s.force) < 3.0 * 51200
+    assert len(s.robot) >= 50 and len(s.ir) > 0  # the other streams, up to the loss, are kept
+    assert CliRunner().invoke(acq_cli, ["check", str(tmp_path / "s" / "unplugged")]).exit_code == 0

@@ -6,8 +6,6 @@ import time
 import numpy as np
 import pytest
 
-pytest.importorskip("cyclonedds")
-
 from acq.clock import WallClock  # noqa: E402
 from acq.devices.base import DeviceError  # noqa: E402
 from acq.devices.robot_dds import (  # noqa: E402
@@ -20,6 +18,8 @@ from acq.devices.robot_dds import (  # noqa: E402
     TwinRobotNode,
     dds_topic,
 )
+
+pytestmark = pytest.mark.xdist_group("dds")  # fixed DDS domains: one worker
 
 DOMAIN = 171  # test-specific DDS domain; all traffic on 127.0.0.1
 

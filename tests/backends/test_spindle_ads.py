@@ -3,13 +3,13 @@
 import time
 
 import pytest
-
-pytest.importorskip("pyads")
 from pyads.testserver import AdsTestServer  # noqa: E402
 
 from acq.clock import WallClock  # noqa: E402
 from acq.devices.base import DeviceError  # noqa: E402
 from acq.devices.spindle_ads import AdsSpindle, TwinSpindlePlc  # noqa: E402
+
+pytestmark = pytest.mark.xdist_group("ads")  # the ADS test server listens on the fixed port 48898: one worker
 
 
 @pytest.fixture(scope="module")

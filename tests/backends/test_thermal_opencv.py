@@ -2,10 +2,9 @@
 
 import time
 
+import cv2  # noqa: E402
 import numpy as np
 import pytest
-
-cv2 = pytest.importorskip("cv2")
 
 from acq.clock import WallClock  # noqa: E402
 from acq.devices.base import DeviceError  # noqa: E402

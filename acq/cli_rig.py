@@ -1,0 +1,151 @@
+"""``acq rig check RIG`` and ``acq twin-daq-server``: commands the main ``acq`` group mounts.
+
+``rig check`` connects to every device of a rig file, reads a short burst and prints what it found
+(rates, ranges, latency) without recording. Exit codes: 0 all devices answered, 1 a device failed
+(one line naming the device and the rig-file key), 2 the rig file is invalid.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass
+
+import click
+import numpy as np
+
+from .clock import WallClock
+from .devices.base import DeviceError
+from .rigfile import RigFileError, load_rig_file
+
+
+@dataclass
+class CheckRow:
+    family: str
+    backend: str
+    rate: str
+    ranges: str
+    latency: str
+
+
+def check_rig(path: str, burst_s: float = 0.5) -> list[CheckRow]:
+    """Connect each device of the rig file at ``path``, read for ``burst_s`` and describe what came.
+
+    Raises ``RigFileError`` for an invalid file and ``DeviceError`` naming the first failing device.
+    """
+    from .real_rig import RigFromFile
+
+    if not burst_s > 0:
+        raise ValueError(f"burst_s must be positive, got {burst_s}")
+    rig = RigFromFile(load_rig_file(path))
+    clock = WallClock()
+    rows, started = [], []
+    try:
+        for dev in rig.devices:
+            dev.connect()
+            dev.start(clock)
+            started.append(dev)
+        t0 = clock.now_ns()
+        got: dict[str, list] = {d.family: [] for d in rig.devices}
+        while clock.now_ns() - t0 < burst_s * 1e9:
+            clock.sleep_until(clock.now_ns() + 20_000_000)
+            rig.poll(clock.now_ns())
+            for dev in rig.devices:
+                got[dev.family].extend(dev.read())
+        elapsed = (clock.now_ns() - t0) / 1e9
+        for fam, dev in (("daq", rig.daq), ("camera", rig.camera), ("spindle", rig.spindle), ("robot", rig.robot)):
+            rows.append(_describe(dev, rig.rig_file.backend(fam), got[dev.family], elapsed, clock))
+    finally:
+        for dev in started:
+            try:
+                dev.stop()
+                dev.close()
+            except Exception:
+                pass
+    return rows
+
+
+def _describe(dev, backend: str, items: list, elapsed: float, clock) -> CheckRow:
+    if not items:
+        raise DeviceError(f"{dev.family} ({backend}): connected but sent no data within {elapsed:.2f} s")
+    if dev.family == "daq":
+        codes = np.concatenate([b.codes for b in items])
+        n = len(codes)
+        ranges = ", ".join(f"{c.name} {codes[:, i].min() * c.scale:.3g}..{codes[:, i].max() * c.scale:.3g} {c.unit}"
+                           for i, c in enumerate(dev.channels))
+        t_last = dev.t_first_ns + round((items[-1].first_index + len(items[-1].codes) - 1) * 1e9 / dev.fs_hz)
+        return CheckRow("daq", backend, f"{n / elapsed:,.0f} S/s per ch (set {dev.fs_hz:,.0f}), {n} samples",
+                        ranges, f"{(clock.now_ns() - t_last) / 1e3:,.0f} us behind")
+    if dev.family == "thermal_camera":
+        raws = np.stack([f.raw for f in items])
+        t = np.array([f.t_ns for f in items])
+        fps = (len(t) - 1) / ((t[-1] - t[0]) / 1e9) if len(t) > 1 else float("nan")
+        return CheckRow("camera", backend, f"{fps:.1f} fps (set {dev.fps:g}), {raws.shape[2]}x{raws.shape[1]}",
+                        f"{raws.min() / 64 - 273.15:.1f}..{raws.max() / 64 - 273.15:.1f} degC",
+                        f"configured {dev.latency_ns / 1e6:.0f} ms")
+    t = np.concatenate([b.t_ns for b in items])
+    rate = (len(t) - 1) / ((t[-1] - t[0]) / 1e9) if len(t) > 1 else float("nan")
+    lat = f"{(clock.now_ns() - t[-1]) / 1e6:.1f} ms since last"
+    if dev.family == "spindle":
+        meas = np.concatenate([b.n_meas for b in items])
+        return CheckRow("spindle", backend, f"{rate:.0f} Hz", f"n_meas {meas.min():.0f}..{meas.max():.0f} rpm", lat)
+    q = np.concatenate([b.q for b in items])
+    return CheckRow("robot", backend, f"{rate:.0f} Hz", "q " + " ".join(f"{v:+.2f}" for v in q[-1]) + " rad", lat)
+
+
+@click.group("rig")
+def rig_group() -> None:
+    """Rig files: check that every device of a rig answers."""
+
+
+@rig_group.command("check")
+@click.argument("rig", type=click.Path(dir_okay=False))
+@click.option("--burst", "burst_s", type=float, default=0.5, show_default=True, help="Seconds to read [s].")
+def rig_check_cmd(rig: str, burst_s: float) -> None:
+    """Connect to each device of RIG, read a short burst, print rates, ranges and latency."""
+    from rich.console import Console
+    from rich.table import Table
+
+    try:
+        rows = check_rig(rig, burst_s)
+    except RigFileError as exc:
+        click.echo(f"error: {exc}", err=True)
+        sys.exit(2)
+    except DeviceError as exc:
+        click.echo(f"error: {exc}", err=True)
+        sys.exit(1)
+    table = Table(title=f"rig {rig}")
+    for col in ("device", "backend", "rate", "ranges", "latency"):
+        table.add_column(col)
+    for r in rows:
+        table.add_row(r.family, r.backend, r.rate, r.ranges, r.latency)
+    Console(width=160).print(table)
+
+
+@click.command("twin-daq-server")
+@click.option("--port", type=int, default=31763, show_default=True, help="TCP port (0: any free port).")
+@click.option("--host", default="127.0.0.1", show_default=True, help="Interface to bind (loopback by default).")
+@click.option("--source", type=click.Choice(["twin", "sine"]), default="twin", show_default=True,
+              help="twin: the twin plant cutting a line; sine: deterministic test tones.")
+@click.option("--specimen", default="rib-01", show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--duration", "duration_s", type=float, default=None, help="Stop after this many seconds.")
+def twin_daq_server_cmd(port: int, host: str, source: str, specimen: str, seed: int, duration_s: float | None):
+    """Serve the twin's NI-9220 (cDAQ1Mod1, ai0..ai15) behind the NI-DAQmx gRPC service."""
+    from .devices.daq_grpc_server import TwinDaqServer
+
+    try:
+        srv = TwinDaqServer(port, host=host, source=source, specimen=specimen, seed=seed, lifetime_s=duration_s)
+        srv.start()
+    except (OSError, ValueError, RuntimeError) as exc:
+        click.echo(f"error: twin DAQ server on {host}:{port}: {exc}", err=True)
+        sys.exit(2)
+    click.echo(f"serving the twin NI-9220 as cDAQ1Mod1 on {srv.address} (NI-DAQmx gRPC); Ctrl-C stops", err=True)
+    try:
+        while not srv.wait(0.5):
+            pass
+    except KeyboardInterrupt:
+        pass
+    finally:
+        srv.stop()
+        time.sleep(0.05)

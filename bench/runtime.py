@@ -1,0 +1,61 @@
+"""Runtime benchmark: per-tick compute of the decision loop and the servo tick (with IK), p50/p99, and the
+twin closed-loop speed as a multiple of real time. Targets: decision p99 < 5 ms, servo p99 < 0.5 ms.
+
+Usage: python bench/runtime.py --policy models/policy --observer models/observer [--specimen rib-02]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+# this file is named like the package it measures: import the package from the repository root
+_ROOT = str(Path(__file__).resolve().parents[1])
+sys.path[:] = [_ROOT] + [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+
+from runtime.config import TrialConfig  # noqa: E402
+from runtime.loop import ClosedLoop  # noqa: E402
+from runtime.trial import load_bundles, run_trial  # noqa: E402
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--policy", type=Path, default=Path("models/policy"))
+    ap.add_argument("--observer", type=Path, default=Path("models/observer"))
+    ap.add_argument("--specimen", default="rib-02")
+    a = ap.parse_args()
+    times = {"decision": [], "servo": []}
+    orig_d, orig_s = ClosedLoop.decision_tick, ClosedLoop.servo_tick
+
+    def dec(self, t):
+        t0 = time.perf_counter()
+        orig_d(self, t)
+        times["decision"].append(time.perf_counter() - t0)
+
+    def srv(self, t, dt):
+        t0 = time.perf_counter()
+        r = orig_s(self, t, dt)
+        times["servo"].append(time.perf_counter() - t0)
+        return r
+
+    ClosedLoop.decision_tick, ClosedLoop.servo_tick = dec, srv
+    with tempfile.TemporaryDirectory() as tmp:
+        cfg = TrialConfig(policy=a.policy, observer=a.observer, out=Path(tmp), specimen=a.specimen)
+        b = load_bundles(cfg)
+        t0 = time.perf_counter()
+        s = run_trial(cfg, b, 0, constant=False)
+        wall = time.perf_counter() - t0
+    for k, v in times.items():
+        ms = np.array(v) * 1e3
+        print(f"{k:9s} tick: p50 {np.percentile(ms, 50):.3f} ms  p99 {np.percentile(ms, 99):.3f} ms  (n={len(ms)})")
+    print(f"closed loop: {s['duration_s']:.1f} s of trial in {wall:.1f} s wall = {s['duration_s'] / wall:.2f}x real time "
+          "(including twin, recording and finalising)")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,117 @@
+"""Decision loop: streaming features -> observer -> classifier -> belief -> dual-head policy -> action.
+
+The features are those of ``features build``: the same :class:`features.FeatureSpec`, the same
+:class:`features.StreamingExtractor`, DAQ codes turned into physical units with the channel scales, and
+the spindle's measured speed per window. Every completed window (50 ms hop) enters the observer's
+history, as in training; the decision tick (default 10 Hz) reads the newest H rows.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from features import FeatureSpec, StreamingExtractor
+
+
+@dataclass
+class Decision:
+    """One decision tick: observation, belief and action (``valid`` False with ``fault`` when unusable)."""
+
+    t_ns: int
+    dT_hat: float
+    f_rms: float
+    s_ent: float
+    p: tuple[float, ...]
+    action: tuple[float, float, float]
+    valid: bool = True
+    fault: str | None = None
+
+
+class DecisionLoop:
+    """Features, observer history and policy of one trial.
+
+    Parameters
+    ----------
+    spec : FeatureSpec
+        The runtime's features (bundles with another hash are refused when loaded).
+    observer, policy
+        ``training.Observer`` and ``training.Policy`` (inference only).
+    constant : bool
+        Act with ``policy.constant_action`` (the paper's constant baseline) instead of the actor; the
+        belief is still computed and logged.
+    action_range : ((3,), (3,))
+        Lowest and highest acceptable action [v_f mm/s, n rpm, a_p mm]; outside -> fault.
+    """
+
+    def __init__(self, spec: FeatureSpec, observer, policy, constant: bool = False,
+                 action_range=((0.2, 5000.0, 0.1), (8.0, 40000.0, 2.0))) -> None:
+        self.spec, self.observer, self.policy, self.constant = spec, observer, policy, constant
+        self.extractor = StreamingExtractor(spec)
+        cols = list(spec.columns)
+        missing = [c for c in observer.input_columns if c not in cols]
+        if missing:
+            raise ValueError(f"observer inputs {missing} are not features of the runtime FeatureSpec")
+        self._idx = np.array([cols.index(c) for c in observer.input_columns])
+        self._cols = cols
+        self.h = int(observer.history)
+        self._hist = np.zeros((self.h, len(self._idx)))
+        self._rows = 0
+        self._last: dict | None = None
+        self.lo, self.hi = np.asarray(action_range[0], float), np.asarray(action_range[1], float)
+
+    @property
+    def rows_seen(self) -> int:
+        """Feature windows completed since the start of the trial."""
+        return self._rows
+
+    def feed(self, force_n: np.ndarray, audio_pa: np.ndarray, n_rpm: float) -> int:
+        """Append DAQ samples (force (n, 6) [N, N m], audio (n,) [Pa]) at spindle speed ``n_rpm``;
+        returns the number of feature windows completed."""
+        out = self.extractor.push(force_n, audio_pa, n_rpm=n_rpm)
+        m = len(out["f_rms"])
+        if m == 0:
+            return 0
+        block = np.column_stack([out[c] for c in self.observer.input_columns])
+        hist = self._hist
+        for row in block[-self.h:]:
+            if self._rows < self.h:
+                hist[self._rows] = row
+            else:
+                hist[:-1] = hist[1:]
+                hist[-1] = row
+            self._rows += 1
+        self._rows += max(0, m - self.h)
+        self._last = {c: float(out[c][-1]) for c in ("f_rms", "s_ent")}
+        return m
+
+    def history(self) -> np.ndarray:
+        """Observer input rows (min(rows, H), n_inputs), oldest first."""
+        return self._hist[: min(self._rows, self.h)]
+
+    def decide(self, t_ns: int) -> Decision | None:
+        """Observer + belief + policy on the newest window; ``None`` before the first window."""
+        if self._last is None:
+            return None
+        f, s = self._last["f_rms"], self._last["s_ent"]
+        try:
+            dT_hat = float(self.observer.predict_latest(self.history()))
+        except ValueError as exc:
+            return Decision(t_ns, math.nan, f, s, (), (math.nan,) * 3, False, f"observer: {exc}")
+        if not math.isfinite(dT_hat):
+            return Decision(t_ns, dT_hat, f, s, (), (math.nan,) * 3, False, "observer output is not finite")
+        try:
+            b = self.policy.belief(dT_hat, f, s)
+        except ValueError as exc:
+            return Decision(t_ns, dT_hat, f, s, (), (math.nan,) * 3, False, f"belief: {exc}")
+        p = tuple(float(x) for x in b[3:])
+        a = tuple(float(x) for x in (self.policy.constant_action if self.constant else self.policy.act(b)))
+        arr = np.asarray(a)
+        if not np.all(np.isfinite(arr)):
+            return Decision(t_ns, dT_hat, f, s, p, a, False, "policy output is not finite")
+        if np.any(arr < self.lo) or np.any(arr > self.hi):
+            return Decision(t_ns, dT_hat, f, s, p, a, False, f"policy action {tuple(round(x, 3) for x in a)} "
+                                                             "is out of range")
+        return Decision(t_ns, dT_hat, f, s, p, a)

@@ -1,0 +1,130 @@
+"""``runtime`` command line: thin click layer, options -> frozen config -> ``run(config)``.
+
+Exit codes: 0 ok, 1 data fault (bundle refused or unreadable, trial data), 2 usage (bad options).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import click
+
+from .config import ServoConfig, TrialConfig
+
+
+class _Fail(click.ClickException):
+    def __init__(self, message: str, code: int):
+        super().__init__(message)
+        self.exit_code = code
+
+    def show(self, file=None):
+        click.echo(f"error: {self.message}", err=True)
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+def main():
+    """Closed-loop trials on a rig (paper sec. IV-C, Algorithm 2) and their paired comparison."""
+
+
+@main.command()
+@click.option("--rig", default="twin", show_default=True, help="Rig to run on (twin).")
+@click.option("--specimen", default="rib-02", show_default=True)
+@click.option("--policy", "policy_path", type=click.Path(path_type=Path), default=Path("models/policy"), show_default=True)
+@click.option("--observer", "observer_path", type=click.Path(path_type=Path), default=Path("models/observer"),
+              show_default=True)
+@click.option("--trials", type=click.IntRange(min=1), default=3, show_default=True, help="Repeats per policy.")
+@click.option("--out", type=click.Path(path_type=Path), default=Path("data/trials"), show_default=True)
+@click.option("--constant", is_flag=True, help="Also run the constant baseline with the same seeds.")
+@click.option("--protocol", type=click.Choice(["line", "spiral"]), default="line", show_default=True)
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
+@click.option("--servo-hz", type=float, default=100.0, show_default=True)
+@click.option("--decision-hz", type=float, default=10.0, show_default=True)
+@click.option("--max-duration", type=float, default=None, help="Time limit per trial [s].")
+@click.option("--realtime", is_flag=True, help="Run on the wall clock instead of the virtual clock.")
+@click.option("--overwrite", is_flag=True, help="Replace existing trial folders.")
+def run(rig, specimen, policy_path, observer_path, trials, out, constant, protocol, seed, servo_hz, decision_hz,
+        max_duration, realtime, overwrite):
+    """Run closed-loop trials; each is a session folder with summary.json.
+
+    \b
+    Examples:
+      runtime run --rig twin --specimen rib-02 --policy models/policy --observer models/observer \\
+          --trials 3 --out data/trials --constant
+      runtime run --specimen skull-a --protocol spiral --trials 1 --out data/trials
+    """
+    from .trial import RuntimeDataError, RuntimeUsageError
+    from .trial import run as run_trials
+
+    try:
+        cfg = TrialConfig(policy=policy_path, observer=observer_path, out=out, specimen=specimen, rig=rig,
+                          trials=trials, constant=constant, protocol=protocol, seed=seed, decision_hz=decision_hz,
+                          servo=ServoConfig(rate_hz=servo_hz), max_duration_s=max_duration, realtime=realtime,
+                          overwrite=overwrite)
+    except ValueError as exc:
+        raise _Fail(str(exc), 2) from None
+    for p, name in ((policy_path, "--policy"), (observer_path, "--observer")):
+        if not Path(p).is_dir():
+            raise _Fail(f"{name} {p} is not a bundle folder", 2)
+
+    def show(s):
+        click.echo(f"{s['session']}: {'completed' if s['completed'] else s['end_reason']}, "
+                   f"max F {s['max_force']:.1f} N, max dT {s['max_dT'] if s['max_dT'] is None else round(s['max_dT'], 1)} C, "
+                   f"return {s['return']:.1f}, {s['duration_s']:.1f} s, {len(s['interventions'])} interventions")
+
+    try:
+        run_trials(cfg, progress=show)
+    except RuntimeUsageError as exc:
+        raise _Fail(str(exc), 2) from None
+    except (RuntimeDataError, OSError) as exc:
+        raise _Fail(str(exc), 1) from None
+
+
+@main.command()
+@click.argument("trials_dir", type=click.Path(path_type=Path))
+@click.option("--json", "as_json", is_flag=True, help="Print {metric: {learned, constant, p, n}} as JSON.")
+@click.option("--figures/--no-figures", default=True, show_default=True, help="Write PNG figures into TRIALS_DIR.")
+def compare(trials_dir, as_json, figures):
+    """Pair learned and constant trials in TRIALS_DIR and print paired t-tests.
+
+    \b
+    Example:
+      runtime compare data/trials --json
+    """
+    from .compare import format_table, load_summaries, pair_trials, paired_stats
+
+    try:
+        pairs = pair_trials(load_summaries(trials_dir))
+    except (FileNotFoundError, json.JSONDecodeError, KeyError) as exc:
+        raise _Fail(f"cannot read trials: {exc}", 1) from None
+    if not pairs:
+        raise _Fail(f"no learned/constant pairs under {trials_dir}", 1)
+    res = paired_stats(pairs)
+    click.echo(json.dumps(res, indent=2) if as_json else format_table(res))
+    if figures:
+        from .figures import plot_pair, plot_path
+
+        fig_dir = Path(trials_dir) / "figures"
+        fig_dir.mkdir(exist_ok=True)
+        for a, b in pairs:
+            tag = f"{a['specimen']}_{a['protocol']}_r{a['repeat']}"
+            plot_pair(Path(a["_folder"]), Path(b["_folder"]), fig_dir / f"traces_{tag}.png",
+                      reward_fn=_reward_fn(Path(a["_folder"])))
+            plot_path(Path(a["_folder"]), fig_dir / f"path_{tag}_learned.png")
+        if not as_json:
+            click.echo(f"figures in {fig_dir}")
+
+
+def _reward_fn(folder: Path):
+    """Eq. 9 with the reward settings the trial's policy bundle was trained with."""
+    from training.policy.reward import reward
+
+    cfg = json.loads((folder / "session.json").read_text())["software"]["config"]
+    pc = json.loads((Path(cfg["policy"]) / "config.json").read_text()) if Path(cfg["policy"]).is_dir() else {}
+    kw = {k: pc[k] for k in ("w_eff", "w_safe", "f_max_n", "dT_max_c", "cutter_radius_mm") if k in pc}
+    return lambda v, a, f, t: reward(v, a, f, t, **kw)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,124 @@
+"""Frozen configuration of the closed loop: servo (Algorithm 2), safety supervisor, decision loop, trials."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+#: the policy's safety thresholds (paper sec. V): F_max [N], dT_max [C]
+F_MAX_N = 27.0
+DT_MAX_C = 30.0
+
+
+@dataclass(frozen=True)
+class ServoConfig:
+    """Velocity servo (eqs. 16-20). Periods in s, speeds in mm/s, accelerations in mm/s^2.
+
+    ``w_r_mm_per_rad`` is w_R of eq. 17 (maps rotation to path length); ``lambda_v`` and ``lambda_k``
+    the EMA weights of eqs. 19-20; ``k_min``/``k_max`` the gain clip.
+    """
+
+    rate_hz: float = 100.0
+    dt_min_s: float = 0.005
+    dt_max_s: float = 0.02
+    a_max_mm_s2: float = 20.0
+    w_r_mm_per_rad: float = 5.0
+    lambda_v: float = 0.2
+    lambda_k: float = 0.05
+    k_min: float = 0.8
+    k_max: float = 1.25
+    eps: float = 1e-6
+    ik_iters: int = 2
+    ik_tol_m: float = 1e-7
+    ik_max_error_m: float = 1e-4
+    approach_mm_s: float = 8.0
+    retract_mm_s: float = 10.0
+
+    def __post_init__(self):
+        if not self.rate_hz > 0:
+            raise ValueError(f"rate_hz must be > 0, got {self.rate_hz}")
+        if not 0 < self.dt_min_s <= self.dt_max_s:
+            raise ValueError(f"need 0 < dt_min_s <= dt_max_s, got {self.dt_min_s}, {self.dt_max_s}")
+        if not 0 < self.k_min <= 1.0 <= self.k_max:
+            raise ValueError(f"need 0 < k_min <= 1 <= k_max, got {self.k_min}, {self.k_max}")
+        for name in ("lambda_v", "lambda_k"):
+            if not 0 < getattr(self, name) <= 1:
+                raise ValueError(f"{name} must be in (0, 1], got {getattr(self, name)}")
+        if not self.a_max_mm_s2 > 0:
+            raise ValueError(f"a_max_mm_s2 must be > 0, got {self.a_max_mm_s2}")
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    """Hard limits sit ``*_margin`` above the policy thresholds; watchdog timeouts in s."""
+
+    f_max_n: float = F_MAX_N
+    dT_max_c: float = DT_MAX_C
+    force_margin_n: float = 13.0
+    dT_margin_c: float = 8.0
+    daq_timeout_s: float = 0.1
+    camera_timeout_s: float = 0.5
+    robot_timeout_s: float = 0.1
+    frozen_window_s: float = 0.1
+    hold_s: float = 0.3
+    tracking_limit_mm: float = 1.5
+    dura_margin_mm: float = 0.3
+    min_clearance_mm: float = 0.3
+    retract_mm: float = 5.0
+    dT_hat_range_c: tuple[float, float] = (-10.0, 150.0)
+
+    @property
+    def force_limit_n(self) -> float:
+        return self.f_max_n + self.force_margin_n
+
+    @property
+    def dT_limit_c(self) -> float:
+        return self.dT_max_c + self.dT_margin_c
+
+    def __post_init__(self):
+        for name in ("force_margin_n", "dT_margin_c", "dura_margin_mm", "min_clearance_mm"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        for name in ("daq_timeout_s", "camera_timeout_s", "robot_timeout_s", "hold_s", "retract_mm",
+                     "tracking_limit_mm", "frozen_window_s"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+
+
+@dataclass(frozen=True)
+class TrialConfig:
+    """One ``runtime run``: ``trials`` paired repeats on one specimen (learned, and constant if asked)."""
+
+    policy: Path
+    observer: Path
+    out: Path
+    specimen: str = "rib-02"
+    rig: str = "twin"
+    trials: int = 3
+    constant: bool = False
+    protocol: str = "line"
+    seed: int = 0
+    decision_hz: float = 10.0
+    servo: ServoConfig = field(default_factory=ServoConfig)
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
+    max_duration_s: float | None = None
+    realtime: bool = False
+    overwrite: bool = False
+    initial_action: tuple[float, float, float] | None = None
+    depth_deadband_mm: float = 0.1
+
+    def __post_init__(self):
+        if self.protocol not in ("line", "spiral"):
+            raise ValueError(f"protocol must be 'line' or 'spiral', got {self.protocol!r}")
+        if self.trials < 1:
+            raise ValueError(f"trials must be >= 1, got {self.trials}")
+        if not self.decision_hz > 0 or self.decision_hz > self.servo.rate_hz:
+            raise ValueError(f"decision_hz must be in (0, servo rate {self.servo.rate_hz}], got {self.decision_hz}")
+        if self.seed < 0:
+            raise ValueError(f"seed must be >= 0, got {self.seed}")
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        for k in ("policy", "observer", "out"):
+            d[k] = str(d[k])
+        return d

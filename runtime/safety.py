@@ -1,0 +1,123 @@
+"""Safety supervisor between the decision loop and the devices.
+
+Hard limits (force, temperature, dura) retract at once; watchdog faults (stale DAQ, camera or robot
+state, frozen DAQ, NaN or out-of-range observer/policy output, refused servo commands, tracking error)
+hold the feed and retract when they persist longer than ``hold_s``. Retract is latched: once started the
+trial ends. Every intervention is recorded as an event ``(t_ns, detail)`` with ``detail["cause"]`` and
+``detail["action"]`` (``hold``, ``resume``, ``retract``, ``reject``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from .config import SafetyConfig
+
+RUN, HOLD, RETRACT = "run", "hold", "retract"
+
+
+@dataclass
+class SensorStatus:
+    """What the supervisor sees each servo tick; times on the session clock [ns] (None: never seen)."""
+
+    t_ns: int
+    last_daq_ns: int | None
+    last_camera_ns: int | None
+    last_robot_ns: int | None
+    daq_unchanged_s: float
+    f_rms_n: float | None
+    dT_hat_c: float | None
+    tracking_error_mm: float | None
+    z_ref_mm: float | None = None
+    z_limit_mm: float | None = None
+
+
+class SafetySupervisor:
+    """Latching supervisor: ``update(status) -> mode`` with mode ``run``, ``hold`` or ``retract``."""
+
+    def __init__(self, cfg: SafetyConfig, t0_ns: int) -> None:
+        self.cfg = cfg
+        self.t0_ns = int(t0_ns)
+        self.mode = RUN
+        self.events: list[tuple[int, dict]] = []
+        self._since: dict[str, int] = {}  # active soft fault -> onset t_ns
+        self._decision_fault: str | None = None
+        self._servo_fault: str | None = None
+        self.retract_cause: str | None = None
+
+    # ---- inputs from the loops --------------------------------------------------------------
+    def decision_fault(self, reason: str | None) -> None:
+        """Observer/policy output unusable (``reason``) or usable again (``None``)."""
+        self._decision_fault = reason
+
+    def servo_fault(self, reason: str | None) -> None:
+        """The servo refused a command (joint limit, IK) or sent one again (``None``)."""
+        self._servo_fault = reason
+
+    def reject(self, t_ns: int, cause: str, reason: str, **detail) -> None:
+        """Log a rejected command (e.g. a pitch change with too little remaining clearance)."""
+        self._event(t_ns, cause, "reject", reason, **detail)
+
+    def _event(self, t_ns: int, cause: str, action: str, reason: str, **detail) -> None:
+        self.events.append((int(t_ns), {"cause": cause, "action": action, "reason": reason,
+                                        "t_s": (t_ns - self.t0_ns) / 1e9, **detail}))
+
+    def trip(self, t_ns: int, cause: str, reason: str, **detail) -> str:
+        """Start the (latched) retract for ``cause``."""
+        if self.mode != RETRACT:
+            self.mode = RETRACT
+            self.retract_cause = cause
+            self._event(t_ns, cause, "retract", reason, **detail)
+        return self.mode
+
+    # ---- the check ------------------------------------------------------------------------
+    def soft_faults(self, s: SensorStatus) -> dict[str, str]:
+        """Active watchdog faults: cause -> reason."""
+        c, out = self.cfg, {}
+        for name, last, limit in (("daq_stale", s.last_daq_ns, c.daq_timeout_s),
+                                  ("camera_stale", s.last_camera_ns, c.camera_timeout_s),
+                                  ("robot_stale", s.last_robot_ns, c.robot_timeout_s)):
+            ref = self.t0_ns if last is None else last
+            age = (s.t_ns - ref) / 1e9
+            if age > limit:
+                out[name] = f"no {name.split('_')[0]} data for {age:.3f} s (limit {limit} s)"
+        if s.daq_unchanged_s > c.frozen_window_s:
+            out["daq_frozen"] = f"force codes unchanged for {s.daq_unchanged_s:.3f} s"
+        if self._decision_fault:
+            out["decision"] = self._decision_fault
+        if self._servo_fault:
+            out["servo"] = self._servo_fault
+        if s.tracking_error_mm is not None and s.tracking_error_mm > c.tracking_limit_mm:
+            out["tracking"] = f"tracking error {s.tracking_error_mm:.2f} mm above {c.tracking_limit_mm} mm"
+        return out
+
+    def update(self, s: SensorStatus) -> str:
+        """Check the hard limits and watchdogs at ``s.t_ns``; return the mode for this servo tick."""
+        if self.mode == RETRACT:
+            return self.mode
+        c = self.cfg
+        if s.f_rms_n is not None and s.f_rms_n > c.force_limit_n:
+            return self.trip(s.t_ns, "force", f"F_rms {s.f_rms_n:.1f} N above the hard limit {c.force_limit_n:.1f} N",
+                             value=s.f_rms_n)
+        if s.dT_hat_c is not None and s.dT_hat_c > c.dT_limit_c:
+            return self.trip(s.t_ns, "temperature", f"dT_hat {s.dT_hat_c:.1f} C above the hard limit "
+                             f"{c.dT_limit_c:.1f} C", value=s.dT_hat_c)
+        if s.z_ref_mm is not None and s.z_limit_mm is not None and s.z_ref_mm < s.z_limit_mm:
+            return self.trip(s.t_ns, "dura", f"target z {s.z_ref_mm:.2f} mm below the limit {s.z_limit_mm:.2f} mm")
+        faults = self.soft_faults(s)
+        for cause in list(self._since):
+            if cause not in faults:
+                del self._since[cause]
+                self._event(s.t_ns, cause, "resume", "fault cleared")
+        for cause, reason in faults.items():
+            if cause not in self._since:
+                self._since[cause] = s.t_ns
+                self._event(s.t_ns, cause, "hold", reason)
+            elif (s.t_ns - self._since[cause]) / 1e9 > c.hold_s:
+                return self.trip(s.t_ns, cause, f"{reason}; persisted beyond {c.hold_s} s")
+        self.mode = HOLD if faults else RUN
+        return self.mode
+
+    def interventions(self) -> list[dict]:
+        """Every event as ``{t_ns, cause, action, reason, ...}`` for the summary."""
+        return [{"t_ns": t, **d} for t, d in self.events]

@@ -1,0 +1,163 @@
+"""``runtime run``: paired closed-loop trials on a rig, each recorded as a session with ``summary.json``.
+
+Repeat k of the learned and of the constant policy share the seed ``config.seed + k``. Sessions go
+through the project's one write path (``acq.writer.McapSessionWriter``) and are finalised with
+``acq.recorder.finalise_session``, so ``acq info``, ``acq check`` and ``features build`` read them.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from acq.clock import VirtualClock, WallClock
+from acq.recorder import MCAP_NAME, finalise_session
+from acq.writer import McapSessionWriter
+from features import FeatureSpec
+from schemas import SOFTWARE_VERSION, Manifest
+
+from .belief import DecisionLoop
+from .config import TrialConfig
+from .kinematics import IiwaKinematics
+from .loop import ClosedLoop
+from .summary import trial_metrics
+
+SUMMARY = "summary.json"
+
+
+class RuntimeUsageError(ValueError):
+    """Bad options (exit 2)."""
+
+
+class RuntimeDataError(RuntimeError):
+    """Bad bundles or data (exit 1)."""
+
+
+@dataclass
+class Bundles:
+    observer: object
+    policy: object
+    spec: FeatureSpec
+
+
+def load_bundles(cfg: TrialConfig, spec: FeatureSpec | None = None) -> Bundles:
+    """Load both bundles; refuse any whose FeatureSpec hash differs from the runtime's features."""
+    from training import DataError, SpecMismatchError, TrainingError, load_observer, load_policy
+
+    spec = spec or FeatureSpec()
+    try:
+        obs = load_observer(cfg.observer, expected_spec_hash=spec.hash())
+        pol = load_policy(cfg.policy, expected_spec_hash=spec.hash())
+    except SpecMismatchError as exc:
+        raise RuntimeDataError(f"refusing bundle: {exc}") from None
+    except (DataError, TrainingError, FileNotFoundError, OSError, KeyError, ValueError) as exc:
+        raise RuntimeDataError(f"cannot load bundle: {exc}") from None
+    return Bundles(obs, pol, spec)
+
+
+def make_rig(cfg: TrialConfig, seed: int):
+    if cfg.rig != "twin":
+        raise RuntimeUsageError(f"unknown rig {cfg.rig!r} (available: twin)")
+    from acq.devices.twin import TwinRig
+
+    try:
+        return TwinRig(cfg.specimen, seed=seed, protocol="closed_loop")
+    except ValueError as exc:
+        raise RuntimeUsageError(str(exc)) from None
+
+
+def default_duration_s(rig, cfg: TrialConfig, v_f: float) -> float:
+    """Time limit [s]: four times the nominal path time at the feed ``v_f`` (at least 30 s)."""
+    geo = rig.plant.geo
+    if geo.kind == "rib":
+        path = geo.width_mm + 12.0
+    else:
+        path = 2 * np.pi * geo.spec.crani_radius_mm * (geo.spec.skull_thickness_mm * 1.4 / 0.5 + 1)
+    return max(30.0, 4.0 * path / max(v_f, 0.5))
+
+
+def run_trial(cfg: TrialConfig, bundles: Bundles, repeat: int, constant: bool, rig=None,
+              wrap=None) -> dict:
+    """One trial -> its summary dict (also written to ``<session>/summary.json``).
+
+    ``wrap(rig, decision_loop)`` may replace devices or models before the start (fault injection).
+    """
+    seed = cfg.seed + repeat
+    policy_name = "constant" if constant else "learned"
+    rig = rig or make_rig(cfg, seed)
+    sid = f"{cfg.specimen}_{cfg.protocol}_{policy_name}_r{repeat}_s{seed}"
+    folder = Path(cfg.out) / sid
+    if folder.exists():
+        if not cfg.overwrite:
+            raise RuntimeUsageError(f"trial folder {folder} exists (use --overwrite to replace it)")
+        shutil.rmtree(folder)
+    folder.mkdir(parents=True)
+    clock = WallClock() if cfg.realtime else VirtualClock()
+    pol = bundles.policy
+    decision = DecisionLoop(bundles.spec, bundles.observer, pol, constant=constant)
+    if wrap is not None:
+        wrap(rig, decision)
+    init = tuple(cfg.initial_action or pol.constant_action)
+    t0 = clock.now_ns()
+    duration = cfg.max_duration_s or default_duration_s(rig, cfg, init[0])
+    manifest = Manifest(
+        session_id=sid, specimen={"id": cfg.specimen, "kind": cfg.specimen.split("-")[0]}, rig=rig.describe(),
+        devices={d.family: d.describe() for d in rig.devices if d.family != "truth"},
+        protocol={"name": f"closed_loop_{cfg.protocol}", "v_f": init[0], "n": init[1], "a_p": init[2],
+                  "duration_s": duration, "schedule": [], "policy": policy_name, "repeat": repeat},
+        clock=clock.describe(), software={"name": "rl-macro", "version": SOFTWARE_VERSION, "config": cfg.to_dict()},
+        seed=seed, start_ns=t0)
+    manifest.save(folder)
+    writer = McapSessionWriter(folder / MCAP_NAME)
+    writer.start()
+    for dev in rig.devices:
+        dev.connect()
+        dev.start(clock)
+    manifest.devices["daq"]["t_first_ns"] = rig.daq.t_first_ns
+    manifest.save(folder)
+    writer.add_event(t0, "start", {"session_id": sid, "policy": policy_name})
+    loop = ClosedLoop(cfg, rig, clock, writer, decision, IiwaKinematics(), init, policy_name)
+    try:
+        rec = loop.run(duration)
+    finally:
+        for dev in rig.devices:
+            dev.stop()
+            dev.close()
+    for t, detail in loop.safety.events:
+        writer.add_event(t, "safety", detail, "warning")
+    t_stop = clock.now_ns()
+    writer.add_event(t_stop, "stop", {"completed": rec.completed, "end": rec.end_reason})
+    writer.finish()
+    finalise_session(folder, manifest, status="complete", stop_ns=t_stop)
+    dT = np.concatenate(rec.truth_dT) if rec.truth_dT else None
+    dT_dt = rig.plant.dt if dT is not None else bundles.spec.hop_s
+    metrics = trial_metrics(rec.decisions, np.array(rec.window_f_rms), bundles.spec.hop_s, dT, dT_dt,
+                            pol.config, 1.0 / cfg.decision_hz)
+    dura = False
+    if rig.plant.geo.kind == "skull" and rec.tip_bone_mm:
+        tip = np.vstack(rec.tip_bone_mm)
+        _, _, _, z_i = rig.plant.geo.contours(np.arctan2(tip[:, 1], tip[:, 0]))
+        dura = bool(np.any(tip[:, 2] < z_i - cfg.safety.dura_margin_mm))
+    summary = {"policy": policy_name, "specimen": cfg.specimen, "protocol": cfg.protocol, "seed": seed,
+               "repeat": repeat, "completed": rec.completed, "end_reason": rec.end_reason, "dura_breach": dura,
+               **metrics, "duration_s": (rec.t_end_ns - t0) / 1e9,
+               "interventions": [d for d in loop.safety.interventions()], "session": sid}
+    (folder / SUMMARY).write_text(json.dumps(summary, indent=2))
+    return summary
+
+
+def run(cfg: TrialConfig, progress=None) -> list[dict]:
+    """All trials of ``cfg``: learned repeats, and constant repeats with the same seeds if asked."""
+    bundles = load_bundles(cfg)
+    out = []
+    for k in range(cfg.trials):
+        for constant in ((False, True) if cfg.constant else (False,)):
+            s = run_trial(cfg, bundles, k, constant)
+            out.append(s)
+            if progress:
+                progress(s)
+    return out
