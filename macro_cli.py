@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import importlib
+import importlib.util
+from pathlib import Path
 
 import click
 
@@ -40,6 +42,30 @@ def main() -> None:
     Example:
       macro acq record --specimen rib-01 --duration 10 --out data/sessions
     """
+
+
+@main.command("demo")
+@click.option("--out", type=click.Path(path_type=Path), default=Path("data/demo"), show_default=True)
+@click.option("--workers", type=int, default=2, show_default=True, help="Parallel processes for recording.")
+@click.option("--no-skull", is_flag=True, help="Leave out the skull trial.")
+def demo_cmd(out, workers, no_skull):
+    """Run the whole suite on the twin and write a report (Markdown, PNG, HTML).
+
+    A reduced campaign, features build, both trainings, rib and skull trials, the comparison. Stages
+    whose results exist are kept, so a second run only rebuilds the report.
+
+    \b
+    Example:
+      macro demo --out data/demo
+    """
+    import time
+
+    from macro_demo import DemoConfig, run
+
+    t0 = time.monotonic()
+    cfg = DemoConfig(out=out, workers=max(1, workers), skull=None if no_skull else DemoConfig.skull)
+    report = run(cfg, say=lambda s: click.echo(f"{time.monotonic() - t0:7.1f} s  {s}", err=True))
+    click.echo(str(report))
 
 
 if __name__ == "__main__":

@@ -1,4 +1,9 @@
-"""``acq campaign``: the paper's 60-setting grid per specimen, as fast as the twin allows, resumable."""
+"""``acq campaign``: many sessions per specimen, as fast as the twin allows, resumable.
+
+Grids: ``paper``, the paper's 60 constant settings (v_f 1..5 mm/s, n 15..30 krpm, a_p 0.5/1.0/1.5 mm);
+``random``, runs whose action steps to a new random setting within the paper's ranges every 1.5 to 3 s,
+so that the same cutting state is seen under different actions (what an offline RL policy learns from).
+"""
 
 from __future__ import annotations
 
@@ -11,7 +16,7 @@ from typing import Callable
 from schemas import SessionFormatError, load_manifest, write_json_atomic
 from schemas.rig import paper_grid
 
-from .recorder import RecordConfig, UsageError, make_rig, record, validate_config
+from .recorder import RecordConfig, ScheduleStep, UsageError, make_rig, record, validate_config
 
 
 @dataclass(frozen=True)
@@ -23,18 +28,50 @@ class CampaignConfig:
     workers: int = 1
     duration_s: float | None = None
     limit: int | None = None  # first N settings per specimen (pilot runs)
+    every: int = 1  # every k-th setting of the paper grid (a reduced grid that still spans it)
 
 
 def session_id_for(specimen: str, v_f: float, n: float, a_p: float, seed: int) -> str:
     return f"{specimen}_line_vf{v_f:g}_n{n:g}_ap{a_p:g}_s{seed}"
 
 
+RANDOM_RUNS = 20
+"""Runs per specimen of the ``random`` grid unless ``limit`` says otherwise."""
+
+
+def _random_runs(cfg: CampaignConfig, k: int, spec: str) -> list[RecordConfig]:
+    import numpy as np
+
+    from schemas.rig import ACTION_RANGES
+
+    runs = []
+    for i in range(cfg.limit or RANDOM_RUNS):
+        seed = cfg.seed + 1000 * k + i
+        rng = np.random.default_rng([cfg.seed, k, i, 7])
+
+        def draw():
+            return tuple(round(float(rng.uniform(*ACTION_RANGES[a])), 3 if a != "n" else -1)
+                         for a in ("v_f", "n", "a_p"))
+
+        v, n, a = draw()
+        steps, t = [], float(rng.uniform(1.5, 3.0))
+        while t < 30.0:
+            steps.append(ScheduleStep(round(t, 3), *draw()))
+            t += float(rng.uniform(1.5, 3.0))
+        runs.append(RecordConfig(out=Path(cfg.out), specimen=spec, v_f=v, n=n, a_p=a, seed=seed,
+                                 duration_s=cfg.duration_s, schedule=tuple(steps),
+                                 session_id=f"{spec}_random_{i:03d}_s{seed}"))
+    return runs
+
+
 def plan(cfg: CampaignConfig) -> list[RecordConfig]:
-    if cfg.grid != "paper":
-        raise UsageError(f"unknown grid {cfg.grid!r} (available: paper)")
+    if cfg.grid not in ("paper", "random"):
+        raise UsageError(f"unknown grid {cfg.grid!r} (available: paper, random)")
+    if cfg.grid == "random":
+        return [rc for k, spec in enumerate(cfg.specimens) for rc in _random_runs(cfg, k, spec)]
     runs = []
     for k, spec in enumerate(cfg.specimens):
-        for i, (v, n, a) in enumerate(paper_grid()[: cfg.limit]):
+        for i, (v, n, a) in enumerate(paper_grid()[:: max(1, cfg.every)][: cfg.limit]):
             seed = cfg.seed + 1000 * k + i
             runs.append(RecordConfig(out=Path(cfg.out), specimen=spec, v_f=v, n=n, a_p=a, seed=seed,
                                      duration_s=cfg.duration_s, session_id=session_id_for(spec, v, n, a, seed)))

@@ -106,24 +106,29 @@ def record_cmd(rig, specimen, protocol, v_f, n, a_p, duration, seed, realtime, s
 
 
 @main.command("campaign")
-@click.option("--grid", default="paper", show_default=True, help="Settings grid: 'paper' (60 settings).")
+@click.option("--grid", type=click.Choice(["paper", "random"]), default="paper", show_default=True,
+              help="'paper': the 60 constant settings; 'random': actions stepping every 1.5-3 s.")
 @click.option("--specimens", default="rib-01,rib-02,rib-03", show_default=True, help="Comma-separated ids.")
 @click.option("--out", type=click.Path(path_type=Path), required=True)
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--workers", type=int, default=1, show_default=True, help="Parallel recorder processes.")
 @click.option("--duration", type=float, default=None, help="Seconds per run [default: each protocol's length].")
 @click.option("--limit", type=int, default=None, help="Only the first N settings per specimen (a pilot).")
-def campaign_cmd(grid, specimens, out, seed, workers, duration, limit):
-    """Record the paper's grid on every specimen; already complete sessions are kept (resumable).
+@click.option("--every", type=int, default=1, show_default=True,
+              help="Every k-th setting of the paper grid (a reduced grid spanning the whole range).")
+def campaign_cmd(grid, specimens, out, seed, workers, duration, limit, every):
+    """Record a grid of runs on every specimen; already complete sessions are kept (resumable).
 
     \b
-    Example:
+    Examples:
       acq campaign --grid paper --specimens rib-01,rib-02,rib-03 --out data/sessions --workers 2
+      acq campaign --grid random --limit 30 --specimens rib-01,rib-02 --out data/sessions-random
     """
     from .campaign import CampaignConfig, plan, run_campaign
 
     cfg = CampaignConfig(out=out, specimens=tuple(s.strip() for s in specimens.split(",") if s.strip()),
-                         grid=grid, seed=seed, workers=max(1, workers), duration_s=duration, limit=limit)
+                         grid=grid, seed=seed, workers=max(1, workers), duration_s=duration, limit=limit,
+                         every=every)
     try:
         total = len(plan(cfg))
         with Progress(TextColumn("[bold]campaign"), BarColumn(), TextColumn("{task.completed}/{task.total}"),

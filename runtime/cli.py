@@ -36,7 +36,8 @@ def main():
               show_default=True)
 @click.option("--trials", type=click.IntRange(min=1), default=3, show_default=True, help="Repeats per policy.")
 @click.option("--out", type=click.Path(path_type=Path), default=Path("data/trials"), show_default=True)
-@click.option("--constant", is_flag=True, help="Also run the constant baseline with the same seeds.")
+@click.option("--constant", is_flag=True,
+              help="Run the policy bundle's constant baseline (its temporal mean action) instead of the policy.")
 @click.option("--protocol", type=click.Choice(["line", "spiral"]), default="line", show_default=True)
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
 @click.option("--servo-hz", type=float, default=100.0, show_default=True)
@@ -51,7 +52,9 @@ def run(rig, specimen, policy_path, observer_path, trials, out, constant, protoc
     \b
     Examples:
       runtime run --rig twin --specimen rib-02 --policy models/policy --observer models/observer \\
-          --trials 3 --out data/trials --constant
+          --trials 3 --out data/trials
+      runtime run --specimen rib-02 --policy models/policy --observer models/observer --trials 3 \\
+          --out data/trials --constant
       runtime run --specimen skull-a --protocol spiral --trials 1 --out data/trials
     """
     from .trial import RuntimeDataError, RuntimeUsageError
@@ -103,27 +106,11 @@ def compare(trials_dir, as_json, figures):
     res = paired_stats(pairs)
     click.echo(json.dumps(res, indent=2) if as_json else format_table(res))
     if figures:
-        from .figures import plot_pair, plot_path
+        from .figures import write_figures
 
-        fig_dir = Path(trials_dir) / "figures"
-        fig_dir.mkdir(exist_ok=True)
-        for a, b in pairs:
-            tag = f"{a['specimen']}_{a['protocol']}_r{a['repeat']}"
-            plot_pair(Path(a["_folder"]), Path(b["_folder"]), fig_dir / f"traces_{tag}.png",
-                      reward_fn=_reward_fn(Path(a["_folder"])))
-            plot_path(Path(a["_folder"]), fig_dir / f"path_{tag}_learned.png")
+        fig_dir = write_figures(pairs, Path(trials_dir) / "figures")
         if not as_json:
             click.echo(f"figures in {fig_dir}")
-
-
-def _reward_fn(folder: Path):
-    """Eq. 9 with the reward settings the trial's policy bundle was trained with."""
-    from training.policy.reward import reward
-
-    cfg = json.loads((folder / "session.json").read_text())["software"]["config"]
-    pc = json.loads((Path(cfg["policy"]) / "config.json").read_text()) if Path(cfg["policy"]).is_dir() else {}
-    kw = {k: pc[k] for k in ("w_eff", "w_safe", "f_max_n", "dT_max_c", "cutter_radius_mm") if k in pc}
-    return lambda v, a, f, t: reward(v, a, f, t, **kw)
 
 
 if __name__ == "__main__":

@@ -15,7 +15,8 @@ class ServoConfig:
     """Velocity servo (eqs. 16-20). Periods in s, speeds in mm/s, accelerations in mm/s^2.
 
     ``w_r_mm_per_rad`` is w_R of eq. 17 (maps rotation to path length); ``lambda_v`` and ``lambda_k``
-    the EMA weights of eqs. 19-20; ``k_min``/``k_max`` the gain clip.
+    the EMA weights of eqs. 19-20; ``k_min``/``k_max`` the gain clip. When a step would move a joint
+    faster than its limit, it is halved up to ``max_step_halvings`` times before the command is refused.
     """
 
     rate_hz: float = 100.0
@@ -33,6 +34,7 @@ class ServoConfig:
     ik_max_error_m: float = 1e-4
     approach_mm_s: float = 8.0
     retract_mm_s: float = 10.0
+    max_step_halvings: int = 4
 
     def __post_init__(self):
         if not self.rate_hz > 0:
@@ -87,7 +89,8 @@ class SafetyConfig:
 
 @dataclass(frozen=True)
 class TrialConfig:
-    """One ``runtime run``: ``trials`` paired repeats on one specimen (learned, and constant if asked)."""
+    """One ``runtime run``: ``trials`` repeats on one specimen of the learned policy or, with
+    ``constant``, of the bundle's constant baseline."""
 
     policy: Path
     observer: Path

@@ -103,3 +103,27 @@ def plot_path(folder: Path, out_png: Path) -> Path | None:
     fig.savefig(out_png, dpi=90)
     plt.close(fig)
     return out_png
+
+
+def _reward_fn(folder: Path):
+    """Eq. 9 with the reward settings the trial's policy bundle was trained with."""
+    import json
+
+    from training.policy.reward import reward
+
+    cfg = json.loads((folder / "session.json").read_text())["software"]["config"]
+    pc = json.loads((Path(cfg["policy"]) / "config.json").read_text()) if Path(cfg["policy"]).is_dir() else {}
+    kw = {k: pc[k] for k in ("w_eff", "w_safe", "f_max_n", "dT_max_c", "cutter_radius_mm") if k in pc}
+    return lambda v, a, f, t: reward(v, a, f, t, **kw)
+
+
+def write_figures(pairs, fig_dir: Path) -> Path:
+    """Traces of every learned/constant pair and the learned tool path, as PNGs in ``fig_dir``."""
+    fig_dir = Path(fig_dir)
+    fig_dir.mkdir(parents=True, exist_ok=True)
+    for a, b in pairs:
+        tag = f"{a['specimen']}_{a['protocol']}_r{a['repeat']}"
+        plot_pair(Path(a["_folder"]), Path(b["_folder"]), fig_dir / f"traces_{tag}.png",
+                  reward_fn=_reward_fn(Path(a["_folder"])))
+        plot_path(Path(a["_folder"]), fig_dir / f"path_{tag}_learned.png")
+    return fig_dir

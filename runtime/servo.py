@@ -122,14 +122,21 @@ class VelocityServo:
         dt = clamp_period(dt_meas_s, cfg.dt_min_s, cfg.dt_max_s)
         self.v = smooth_speed(self.v, 0.0 if hold else self.v_ref, cfg.a_max_mm_s2, dt)
         p_prev, q_prev_ref, i_prev, s_prev = self.p_ref_mm, self.quat_ref, self.i_next, self.s_done_mm
-        self.advance(self.gain * self.v * dt)
-        q_d, err = self.kin.ik(self.p_ref_mm * 1e-3, quat_to_rot(self.quat_ref), self.q_cmd, cfg.ik_iters,
-                               cfg.ik_tol_m)
-        reason = self.kin.within_limits(q_d, self.q_cmd, dt)
-        if reason is None and err > cfg.ik_max_error_m:
-            reason = f"inverse kinematics did not converge (pose error {err:.2e})"
-        if reason is not None:
+        ds = self.gain * self.v * dt
+        for _ in range(cfg.max_step_halvings + 1):
+            self.advance(ds)
+            q_d, err = self.kin.ik(self.p_ref_mm * 1e-3, quat_to_rot(self.quat_ref), self.q_cmd, cfg.ik_iters,
+                                   cfg.ik_tol_m)
+            reason = self.kin.within_limits(q_d, self.q_cmd, dt)
+            if reason is None and err > cfg.ik_max_error_m:
+                reason = f"inverse kinematics did not converge (pose error {err:.2e})"
+            if reason is None:
+                break
             self.p_ref_mm, self.quat_ref, self.i_next, self.s_done_mm = p_prev, q_prev_ref, i_prev, s_prev
+            if "velocity" not in reason:
+                return self.q_cmd, reason
+            ds *= 0.5  # a joint would move too fast this tick: take a shorter step along the same path
+        else:
             return self.q_cmd, reason
         self.q_cmd = q_d
         if p_meas_m is not None:

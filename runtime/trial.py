@@ -46,8 +46,12 @@ class Bundles:
 
 def load_bundles(cfg: TrialConfig, spec: FeatureSpec | None = None) -> Bundles:
     """Load both bundles; refuse any whose FeatureSpec hash differs from the runtime's features."""
+    import torch
+
     from training import DataError, SpecMismatchError, TrainingError, load_observer, load_policy
 
+    # one window per decision tick: a single thread is fastest, and never spins against other work
+    torch.set_num_threads(1)
     spec = spec or FeatureSpec()
     try:
         obs = load_observer(cfg.observer, expected_spec_hash=spec.hash())
@@ -151,11 +155,12 @@ def run_trial(cfg: TrialConfig, bundles: Bundles, repeat: int, constant: bool, r
 
 
 def run(cfg: TrialConfig, progress=None) -> list[dict]:
-    """All trials of ``cfg``: learned repeats, and constant repeats with the same seeds if asked."""
+    """All trials of ``cfg``: ``trials`` repeats of the learned policy, or with ``constant`` of the
+    bundle's constant baseline (repeat k uses seed ``cfg.seed + k`` either way, so the two pair)."""
     bundles = load_bundles(cfg)
     out = []
     for k in range(cfg.trials):
-        for constant in ((False, True) if cfg.constant else (False,)):
+        for constant in (cfg.constant,):
             s = run_trial(cfg, bundles, k, constant)
             out.append(s)
             if progress:

@@ -43,3 +43,20 @@ def test_twin_report_prints_the_grid_and_writes_a_plot(tmp_path):
     assert out.stat().st_size > 10_000 and out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "30000" in r.output and "dT cort [C]" in r.output and "F canc [N]" in r.output
     assert sum(1 for line in r.output.splitlines() if line.count("│") == 8) == 60  # the 60 settings
+
+
+def test_random_grid_steps_actions_within_the_papers_ranges(tmp_path):
+    from acq.campaign import CampaignConfig, plan
+    from schemas.rig import ACTION_RANGES
+
+    cfg = CampaignConfig(out=tmp_path, specimens=("rib-01", "rib-02"), grid="random", limit=3, seed=5)
+    runs = plan(cfg)
+    assert [r.session_id for r in runs] == [r.session_id for r in plan(cfg)]  # deterministic
+    assert len(runs) == 6 and len({r.seed for r in runs}) == 6
+    for r in runs:
+        gaps = [b.t_s - a.t_s for a, b in zip(r.schedule, r.schedule[1:])]
+        assert len(r.schedule) >= 8 and min(gaps) >= 1.5 - 1e-9 and max(gaps) <= 3.0 + 1e-9
+        for v, n, a in [(r.v_f, r.n, r.a_p)] + [(s.v_f, s.n, s.a_p) for s in r.schedule]:
+            assert ACTION_RANGES["v_f"][0] <= v <= ACTION_RANGES["v_f"][1]
+            assert ACTION_RANGES["n"][0] <= n <= ACTION_RANGES["n"][1]
+            assert ACTION_RANGES["a_p"][0] <= a <= ACTION_RANGES["a_p"][1]

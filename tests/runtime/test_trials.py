@@ -150,9 +150,13 @@ def test_cli_run_and_compare(bundles_dir, tmp_path):
     obs, pol = bundles_dir
     out = tmp_path / "t"
     runner = CliRunner()
-    r = runner.invoke(main, ["run", "--policy", str(pol), "--observer", str(obs), "--trials", "2", "--constant",
-                             "--out", str(out), "--max-duration", "6"])
-    assert r.exit_code == 0, r.output
+    common = ["run", "--policy", str(pol), "--observer", str(obs), "--trials", "2", "--out", str(out),
+              "--max-duration", "6"]
+    for extra in ([], ["--constant"]):  # learned, then the constant baseline on the same seeds
+        r = runner.invoke(main, common + extra)
+        assert r.exit_code == 0, r.output
+    names = sorted(p.name for p in out.iterdir() if (p / "summary.json").exists())
+    assert len(names) == 4 and sum("constant" in n for n in names) == 2
     r = runner.invoke(main, ["compare", str(out), "--json"])
     assert r.exit_code == 0, r.output
     res = json.loads(r.output)

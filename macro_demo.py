@@ -1,0 +1,249 @@
+"""``macro demo``: the whole suite on the twin, end to end, and a report that reads like a results section.
+
+Stages (each skipped when its output is already there, so a second run only rebuilds the report):
+
+1. campaign: the paper's grid (every ``every``-th setting) and random-action runs on the training ribs;
+2. ``features build``: one dataset with IR labels;
+3. ``train observer`` (the training ribs, ``holdout`` left out) and ``train policy``;
+4. trials: learned and constant policy on ribs none of the training data came from, and on a skull;
+5. ``runtime compare`` and the report (Markdown, PNG figures, HTML) in ``<out>/report``.
+"""
+
+from __future__ import annotations
+
+import html
+import json
+import shutil
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Callable
+
+
+@dataclass(frozen=True)
+class DemoConfig:
+    out: Path = Path("data/demo")
+    workers: int = 2
+    train_specimens: tuple[str, ...] = ("rib-01", "rib-02", "rib-03")
+    holdout: str = "rib-03"
+    trial_specimens: tuple[str, ...] = ("rib-04", "rib-05", "rib-06")
+    skull: str | None = "skull-a"
+    every: int = 3  # every 3rd paper setting: 20 settings per rib, spanning the grid
+    random_runs: int = 8
+    observer_epochs: int = 15
+    policy_steps: int = 6000
+    trials: int = 1
+    skull_max_s: float = 40.0
+    seed: int = 0
+
+
+def run(cfg: DemoConfig, say: Callable[[str], None] = print) -> Path:
+    """Run every stage; return the report's Markdown path."""
+    from acq.campaign import CampaignConfig, run_campaign
+    from features.build import BuildConfig, build_dataset
+    from runtime.config import TrialConfig
+    from runtime.trial import run as run_trials
+    from training.observer.train import ObserverConfig
+    from training.observer.train import run as train_observer
+    from training.policy.train import PolicyConfig
+    from training.policy.train import run as train_policy
+
+    out = Path(cfg.out)
+    sessions, dataset, models, trials = out / "sessions", out / "dataset", out / "models", out / "trials"
+    timings: dict[str, float] = {}
+
+    def stage(name: str):
+        say(f"[{len(timings) + 1}/6] {name}")
+        return time.monotonic()
+
+    t = stage("campaign on the twin: paper grid and random-action runs")
+    for grid, extra in (("paper", {"every": cfg.every}), ("random", {"limit": cfg.random_runs})):
+        done = run_campaign(CampaignConfig(out=sessions / grid, specimens=cfg.train_specimens, grid=grid,
+                                           seed=cfg.seed, workers=cfg.workers, **extra),
+                            lambda sid, st: say(f"    {st:<16} {sid}"))
+        bad = [k for k, v in done.items() if not v.startswith("complete")]
+        if bad:
+            raise RuntimeError(f"campaign sessions failed: {', '.join(bad)}")
+    timings["campaign"] = time.monotonic() - t
+
+    t = stage("features build")
+    rep = build_dataset(BuildConfig(sessions=sessions / "paper", out=dataset, workers=cfg.workers))
+    rep_r = build_dataset(BuildConfig(sessions=sessions / "random", out=dataset, workers=cfg.workers))
+    if rep.skipped or rep_r.skipped:
+        raise RuntimeError(f"sessions skipped by features build: {rep.skipped | rep_r.skipped}")
+    timings["features"] = time.monotonic() - t
+
+    t = stage(f"train observer (held-out {cfg.holdout}) and policy")
+    obs, pol = models / "observer", models / "policy"
+    if not (obs / "metrics.json").exists():
+        train_observer(ObserverConfig(dataset=str(dataset), out=str(obs), holdout_specimen=cfg.holdout,
+                                      epochs=cfg.observer_epochs, seed=cfg.seed),
+                       lambda p: say(f"    observer epoch {p.get('epoch')}: val {p.get('val_loss', float('nan')):.4f}"))
+    if not (pol / "metrics.json").exists():
+        train_policy(PolicyConfig(dataset=str(dataset), observer=str(obs), out=str(pol), steps=cfg.policy_steps,
+                                  seed=cfg.seed))
+    timings["training"] = time.monotonic() - t
+
+    t = stage("closed-loop trials: learned and constant, unseen ribs and a skull")
+    jobs = [(s, "line", None) for s in cfg.trial_specimens]
+    if cfg.skull:
+        jobs.append((cfg.skull, "spiral", cfg.skull_max_s))
+    for specimen, protocol, max_s in jobs:
+        for constant in (False, True):
+            tc = TrialConfig(policy=pol, observer=obs, out=trials, specimen=specimen, trials=cfg.trials,
+                             constant=constant, protocol=protocol, seed=cfg.seed, max_duration_s=max_s)
+            if _trials_done(trials, specimen, protocol, constant, cfg.trials):
+                continue
+            for s in run_trials(tc):
+                say(f"    {s['policy']:<8} {specimen:<8} {protocol:<6} completed={s['completed']} "
+                    f"max F {s['max_force']:.1f} N, max dT {s['max_dT']:.1f} C, return {s['return']:.0f}")
+    timings["trials"] = time.monotonic() - t
+
+    t = stage("comparison and report")
+    report = write_report(cfg, out, timings)
+    timings["report"] = time.monotonic() - t
+    say(f"report: {report} (and {report.with_suffix('.html')})")
+    return report
+
+
+def _trials_done(trials: Path, specimen: str, protocol: str, constant: bool, n: int) -> bool:
+    if not trials.exists():
+        return False
+    name = "constant" if constant else "learned"
+    found = 0
+    for f in trials.glob("*/summary.json"):
+        s = json.loads(f.read_text())
+        found += s.get("specimen") == specimen and s.get("protocol") == protocol and s.get("policy") == name
+    return found >= n
+
+
+def write_report(cfg: DemoConfig, out: Path, timings: dict[str, float]) -> Path:
+    """The Markdown and HTML report with its figures under ``<out>/report``."""
+    from features.build import load_dataset
+    from runtime.compare import load_summaries, pair_trials, paired_stats
+    from runtime.figures import write_figures
+
+    rdir = out / "report"
+    figs = rdir / "figures"
+    figs.mkdir(parents=True, exist_ok=True)
+    manifest, df = load_dataset(out / "dataset")
+    obs_m = json.loads((out / "models" / "observer" / "metrics.json").read_text())
+    pol_m = json.loads((out / "models" / "policy" / "metrics.json").read_text())
+    for name in ("tracking.png", "scatter.png", "residuals.png", "loss_curves.png"):
+        _copy(out / "models" / "observer" / name, figs / f"observer_{name}")
+    for name in ("clusters.png", "q_values.png", "iql_losses.png"):
+        _copy(out / "models" / "policy" / name, figs / f"policy_{name}")
+    summaries = load_summaries(out / "trials")
+    pairs = pair_trials(summaries)
+    rib_pairs = [p for p in pairs if p[0]["protocol"] == "line"]
+    stats = paired_stats(rib_pairs) if rib_pairs else {}
+    write_figures(pairs, figs)
+    latency = [v.get("latency_s") for v in manifest["inputs"].values() if v.get("latency_s") is not None]
+    ok = df["label_ok"].to_numpy()
+
+    md = [f"# RL-MACRO on the twin: results", "",
+          f"Generated by `macro demo` in {sum(timings.values()):.0f} s "
+          f"({', '.join(f'{k} {v:.0f} s' for k, v in timings.items())}).", "",
+          "## Data", "",
+          f"- {df['session_id'].n_unique()} sessions on {', '.join(cfg.train_specimens)}: the paper's grid "
+          f"(every {cfg.every}rd setting) and {cfg.random_runs} random-action runs per rib.",
+          f"- {df.height:,} feature windows (100 ms, 50 ms hop); IR labels on {ok.mean():.1%} of them "
+          f"(the rest flagged: occluded, tool not yet clear of the cut, tool out of the bone, jumps).",
+          f"- Camera latency left after its configured value, estimated per session against the force: median "
+          f"{1e3 * sorted(latency)[len(latency) // 2]:.0f} ms." if latency else "- no latency estimate", "",
+          "## Temperature observer (paper IV-A)", "",
+          "| split | R^2 | MAE [C] | bias [C] |", "|---|---|---|---|"]
+    for split in ("test", "holdout"):
+        m = obs_m.get(split)
+        if m:
+            label = split if split == "test" else f"held-out {cfg.holdout}"
+            md.append(f"| {label} | {m['r2']:.3f} | {m['mae']:.3f} | {m['bias']:+.3f} |")
+    md += ["", "Paper: R^2 0.939, MAE 1.717 C offline; 0.927, 2.105 C on unseen ribs.", "",
+           "![tracking](figures/observer_tracking.png)", "![scatter](figures/observer_scatter.png)", "",
+           "## Policy (paper IV-B)", "",
+           f"- States where min Q(b, pi(b)) > min Q(b, a_behaviour): {pol_m['q_improvement_fraction']:.1%} "
+           "(paper 60.6%).",
+           f"- Constant baseline (temporal mean of the policy's actions): "
+           f"{_fmt_action(pol_m.get('constant_action'))}.", "",
+           "![clusters](figures/policy_clusters.png)", "",
+           "## Closed loop on unseen ribs (paper V-A)", ""]
+    if stats:
+        md += ["| metric | learned | constant | p (paired t) | pairs |", "|---|---|---|---|---|"]
+        for k, v in stats.items():
+            md.append(f"| {k} | {_num(v['learned'])} | {_num(v['constant'])} | {_num(v['p'])} | {v['n']} |")
+    md += [""] + [f"![{p.name}](figures/{p.name})" for p in sorted(figs.glob("traces_*line*.png"))]
+    md += ["", "## Skull (paper V-B)", "", "| policy | specimen | completed | dura breach | max F [N] | "
+           "max dT [C] | max dT_hat [C] | duration [s] | interventions |", "|---|---|---|---|---|---|---|---|---|"]
+    for s in summaries:
+        if s["protocol"] == "spiral":
+            md.append(f"| {s['policy']} | {s['specimen']} | {s['completed']} | {s['dura_breach']} | "
+                      f"{_num(s['max_force'])} | {_num(s['max_dT'])} | {_num(s.get('max_dT_hat'))} | "
+                      f"{s['duration_s']:.1f} | {len(s.get('interventions', []))} |")
+    md += [""] + [f"![{p.name}](figures/{p.name})" for p in sorted(figs.glob("*spiral*.png"))]
+    md += ["", "## Configuration", "", "```json", json.dumps({k: str(v) if isinstance(v, Path) else v
+                                                            for k, v in asdict(cfg).items()}, indent=2), "```"]
+    path = rdir / "report.md"
+    path.write_text("\n".join(md) + "\n")
+    path.with_suffix(".html").write_text(_to_html("\n".join(md)))
+    return path
+
+
+def _num(x) -> str:
+    """3 significant digits, or n/a (a p-value needs at least two pairs)."""
+    return "n/a" if x is None or x != x else f"{x:.3g}"
+
+
+def _fmt_action(a) -> str:
+    if not a:
+        return "n/a"
+    if isinstance(a, dict):
+        a = (a["v_f"], a["n"], a["a_p"])
+    return f"v_f {a[0]:.2f} mm/s, n {a[1]:.0f} rpm, a_p {a[2]:.2f} mm"
+
+
+def _copy(src: Path, dst: Path) -> None:
+    if src.exists():
+        shutil.copyfile(src, dst)
+
+
+def _to_html(md: str) -> str:
+    """A small Markdown subset (headings, lists, tables, images, code) as a standalone page."""
+    out, in_table, in_code = [], False, False
+    for line in md.splitlines():
+        if line.startswith("```"):
+            out.append("</pre>" if in_code else "<pre>")
+            in_code = not in_code
+            continue
+        if in_code:
+            out.append(html.escape(line))
+            continue
+        if line.startswith("|"):
+            cells = [c.strip() for c in line.strip("|").split("|")]
+            if set("".join(cells)) <= set("-"):
+                continue
+            if not in_table:
+                out.append("<table>")
+                in_table = True
+                out.append("<tr>" + "".join(f"<th>{html.escape(c)}</th>" for c in cells) + "</tr>")
+            else:
+                out.append("<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in cells) + "</tr>")
+            continue
+        if in_table:
+            out.append("</table>")
+            in_table = False
+        if line.startswith("#"):
+            level = len(line) - len(line.lstrip("#"))
+            out.append(f"<h{level}>{html.escape(line.lstrip('#').strip())}</h{level}>")
+        elif line.startswith("!["):
+            src = line[line.index("(") + 1:-1]
+            out.append(f'<img src="{html.escape(src)}" style="max-width:100%">')
+        elif line.startswith("- "):
+            out.append(f"<li>{html.escape(line[2:])}</li>")
+        elif line.strip():
+            out.append(f"<p>{html.escape(line)}</p>")
+    if in_table:
+        out.append("</table>")
+    style = ("body{font-family:sans-serif;max-width:60em;margin:2em auto}table{border-collapse:collapse}"
+             "td,th{border:1px solid #ccc;padding:.2em .6em}")
+    return f"<!doctype html><html><head><meta charset='utf-8'><title>RL-MACRO demo</title><style>{style}</style>" \
+           f"</head><body>{''.join(out)}</body></html>\n"
