@@ -4,7 +4,13 @@ import numpy as np
 import pytest
 
 from acq.devices.twin import TwinRig
-from runtime.planner import LinePlanner, SpiralPlanner, blending_coefficient, depth_function, interpolate_contours
+from runtime.planner import (
+    LinePlanner,
+    SpiralPlanner,
+    blending_coefficient,
+    depth_function,
+    interpolate_contours,
+)
 
 
 def test_eq13_15_pure():

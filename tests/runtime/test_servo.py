@@ -6,8 +6,14 @@ import numpy as np
 import pytest
 
 from runtime.kinematics import IiwaKinematics, hemisphere_consistent, rot_to_quat, slerp
-from runtime.servo import (adaptive_gain, clamp_period, composite_arc, interpolation_ratio, smooth_speed,
-                           speed_ema)
+from runtime.servo import (
+    adaptive_gain,
+    clamp_period,
+    composite_arc,
+    interpolation_ratio,
+    smooth_speed,
+    speed_ema,
+)
 
 
 def test_clamp_period():

@@ -1,7 +1,6 @@
 """Closed-loop trials on the twin: session format, feed tracking, bundle refusal, fault injection, CLI."""
 
 import json
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
