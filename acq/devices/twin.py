@@ -155,8 +155,7 @@ class TwinRobot(RobotState):
                 "urdf": "data/robots/iiwa14.urdf", "tool": {"cutter_radius_mm": self.hub.params.cutter_radius_mm}}
 
     def read(self) -> list[RobotBlock]:
-        blocks = self.hub.take("robot")
-        return blocks
+        return self.hub.take("robot")
 
     def command_joints(self, q_rad: np.ndarray) -> None:
         if self.hub.driver is not None:
