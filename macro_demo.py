@@ -32,8 +32,8 @@ class DemoConfig:
     random_runs: int = 8
     observer_epochs: int = 15
     policy_steps: int = 6000
-    trials: int = 1
-    skull_max_s: float = 40.0
+    trials: int = 3  # paired repeats per unseen rib: 9 pairs, as the paper
+    skull_max_s: float | None = None  # None: cut the whole flap
     seed: int = 0
 
 
@@ -146,7 +146,8 @@ def write_report(cfg: DemoConfig, out: Path, timings: dict[str, float]) -> Path:
           f"({', '.join(f'{k} {v:.0f} s' for k, v in timings.items())}).", "",
           "## Data", "",
           f"- {df['session_id'].n_unique()} sessions on {', '.join(cfg.train_specimens)}: the paper's grid "
-          f"(every {cfg.every}rd setting) and {cfg.random_runs} random-action runs per rib.",
+          f"({'all 60 settings' if cfg.every == 1 else f'every {_ordinal(cfg.every)} setting'}) and "
+          f"{cfg.random_runs} random-action runs per rib.",
           f"- {df.height:,} feature windows (100 ms, 50 ms hop); IR labels on {ok.mean():.1%} of them "
           f"(the rest flagged: occluded, tool not yet clear of the cut, tool out of the bone, jumps).",
           f"- Camera latency left after its configured value, estimated per session against the force: median "
@@ -186,6 +187,10 @@ def write_report(cfg: DemoConfig, out: Path, timings: dict[str, float]) -> Path:
     path.write_text("\n".join(md) + "\n")
     path.with_suffix(".html").write_text(_to_html("\n".join(md)))
     return path
+
+
+def _ordinal(k: int) -> str:
+    return {2: "2nd", 3: "3rd"}.get(k, f"{k}th")
 
 
 def _num(x) -> str:
