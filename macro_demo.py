@@ -34,6 +34,7 @@ class DemoConfig:
     policy_steps: int = 6000
     trials: int = 3  # paired repeats per unseen rib: 9 pairs, as the paper
     skull_max_s: float | None = None  # None: cut the whole flap
+    skull_trials: int = 1
     seed: int = 0
 
 
@@ -85,14 +86,14 @@ def run(cfg: DemoConfig, say: Callable[[str], None] = print) -> Path:
     timings["training"] = time.monotonic() - t
 
     t = stage("closed-loop trials: learned and constant, unseen ribs and a skull")
-    jobs = [(s, "line", None) for s in cfg.trial_specimens]
+    jobs = [(s, "line", None, cfg.trials) for s in cfg.trial_specimens]
     if cfg.skull:
-        jobs.append((cfg.skull, "spiral", cfg.skull_max_s))
-    for specimen, protocol, max_s in jobs:
+        jobs.append((cfg.skull, "spiral", cfg.skull_max_s, cfg.skull_trials))
+    for specimen, protocol, max_s, repeats in jobs:
         for constant in (False, True):
-            tc = TrialConfig(policy=pol, observer=obs, out=trials, specimen=specimen, trials=cfg.trials,
+            tc = TrialConfig(policy=pol, observer=obs, out=trials, specimen=specimen, trials=repeats,
                              constant=constant, protocol=protocol, seed=cfg.seed, max_duration_s=max_s)
-            if _trials_done(trials, specimen, protocol, constant, cfg.trials):
+            if _trials_done(trials, specimen, protocol, constant, repeats):
                 continue
             for s in run_trials(tc):
                 say(f"    {s['policy']:<8} {specimen:<8} {protocol:<6} completed={s['completed']} "

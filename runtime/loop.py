@@ -44,6 +44,7 @@ class ClosedLoop:
         self.cfg, self.rig, self.clock, self.writer, self.decision, self.kin = cfg, rig, clock, writer, decision, kin
         self.source = source
         self.v_f, self.n, self.a_p = initial_action
+        self._rejected_a_p: float | None = None  # the last pitch command refused (logged once)
         self.t0 = clock.now_ns()
         self.safety = SafetySupervisor(cfg.safety, self.t0)
         self.rec = LoopRecord()
@@ -139,8 +140,12 @@ class ClosedLoop:
         else:
             new = self.planner.replan(p, a_p, self._cutting())
         if isinstance(new, str):
-            self.safety.reject(t_ns, "pitch_rejected", new, a_p=a_p)
+            # the policy asks again every tick: log a refusal once per distinct request
+            if self._rejected_a_p is None or abs(a_p - self._rejected_a_p) > self.cfg.depth_deadband_mm:
+                self.safety.reject(t_ns, "pitch_rejected", new, a_p=a_p)
+                self._rejected_a_p = a_p
             return
+        self._rejected_a_p = None
         jump = float(np.linalg.norm(new.pos_mm[0] - s.p_ref_mm))
         s.set_waypoints(new)
         self.a_p = a_p
