@@ -7,7 +7,6 @@ so that the same cutting state is seen under different actions (what an offline 
 
 from __future__ import annotations
 
-import json
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
@@ -125,6 +124,3 @@ def run_campaign(cfg: CampaignConfig, on_done: Callable[[str, str], None] | None
                        "sessions": {k: results[k] for k in sorted(results)}})
     return results
 
-
-def load_campaign(path: Path) -> dict:
-    return json.loads((Path(path) / "campaign.json").read_text())

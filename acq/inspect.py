@@ -16,6 +16,7 @@ from mcap.writer import CompressionType, Writer
 
 from schemas import SessionFormatError, load_manifest, open_session, sha256_file
 from schemas.manifest import MANIFEST_NAME
+from schemas.tables import EVENT_KINDS
 
 from .recorder import MCAP_NAME, RecordResult, finalise_session
 
@@ -73,6 +74,10 @@ def check_session(path: Path) -> CheckReport:
             k = int(np.argmin(d))
             faults.append(f"{tp.name}: timestamps not strictly increasing at row {k + 1}")
     checks.append("timestamps strictly increase in every stream")
+    unknown = sorted(set(s.events["kind"].to_list()) - set(EVENT_KINDS))
+    if unknown:
+        faults.append(f"events.parquet: unknown event kind {unknown[0]!r}")
+    checks.append("every event kind is one of the format's")
     if m.status == "complete" and m.duration_s:
         fs = float(m.devices["daq"]["fs_hz"])
         n_force = len(s.force)

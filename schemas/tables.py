@@ -92,9 +92,12 @@ EVENT_KINDS: tuple[str, ...] = (
     "drop",
     "error",
     "device",
+    "device_lost",
+    "spindle_fault",
     "note",
     "belief",
 )
+"""Every event kind a recorder or trial writes; ``acq check`` refuses others."""
 
 
 def conforms(table: pa.Table, schema: pa.Schema) -> str | None:

@@ -111,3 +111,23 @@ def test_usage_error_raised_before_anything_exists(tmp_path):
     with pytest.raises(UsageError, match="skull- or rib-|rib-|skull-"):
         record(RecordConfig(out=tmp_path / "o", specimen="tibia-9", duration_s=1))
     assert not (tmp_path / "o").exists()
+
+
+def test_check_refuses_an_unknown_event_kind(twin_session, tmp_path):
+    import shutil
+
+    import pyarrow.parquet as pq
+
+    from schemas import load_manifest, sha256_file
+
+    folder = tmp_path / "odd"
+    shutil.copytree(twin_session, folder)
+    ev = pq.read_table(folder / "events.parquet")
+    kinds = ev.column("kind").to_pylist()
+    kinds[-1] = "teleport"
+    pq.write_table(ev.set_column(1, ev.schema.field("kind"), [kinds]), folder / "events.parquet")
+    m = load_manifest(folder)
+    m.files["events.parquet"]["sha256"] = sha256_file(folder / "events.parquet")
+    m.save(folder)
+    r = run_acq("check", folder)
+    assert r.returncode == 1 and "unknown event kind 'teleport'" in r.stderr
