@@ -4,7 +4,7 @@ Both run batch 256 with two hidden layers of 256 units for value, critics and ac
 the same thread count. The machine's 256x256 float32 matmul rate is measured in the same run, and the
 update's matmul FLOPs are counted from the layer shapes, to print the fraction of that limit.
 
-    python bench/iql.py [--updates 400] [--threads 2] [--clusters 3] [--rows 20000]
+    python bench/iql.py [--updates 200] [--rounds 5] [--threads 2] [--clusters 3] [--rows 20000]
 
 Transitions are synthetic belief states (K regimes, 100-row episodes), the same arrays for both.
 """
@@ -82,28 +82,28 @@ def matmul_gflops(seconds: float = 1.0) -> float:
     return n * 2 * 256**3 / (time.perf_counter() - t0) / 1e9
 
 
-def bench_ours(data, k: int, updates: int) -> float:
+def ours_runner(data, k: int):
+    """Build this implementation's trainer; return ``run(n)`` -> seconds for n updates."""
     b, a, r, done = (torch.from_numpy(x) for x in data)
     nxt = torch.where(done > 0, torch.arange(len(b)), torch.clamp(torch.arange(len(b)) + 1, max=len(b) - 1))
     torch.manual_seed(0)
     tr = IQLTrainer(DualHeadIQL(k, (HID, HID)))
     gen = torch.Generator().manual_seed(0)
 
-    def one():
-        i = torch.randint(len(b), (B,), generator=gen)
-        return tr.step(b[i], a[i], r[i], b[nxt[i]], done[i])
+    def run(n: int) -> float:
+        t0 = time.perf_counter()
+        acc = torch.zeros(3)
+        for _ in range(n):
+            i = torch.randint(len(b), (B,), generator=gen)
+            acc += tr.step(b[i], a[i], r[i], b[nxt[i]], done[i])
+        acc.tolist()
+        return time.perf_counter() - t0
 
-    for _ in range(30):
-        one()
-    t0 = time.perf_counter()
-    acc = torch.zeros(3)
-    for _ in range(updates):
-        acc += one()
-    acc.tolist()
-    return updates / (time.perf_counter() - t0)
+    return run
 
 
-def bench_d3rlpy(data, updates: int) -> float:
+def d3rlpy_runner(data):
+    """Build d3rlpy's IQL on the same transitions; return ``run(n)`` -> seconds for n updates."""
     import d3rlpy
     from d3rlpy.models.encoders import VectorEncoderFactory
 
@@ -113,17 +113,20 @@ def bench_d3rlpy(data, updates: int) -> float:
     algo = d3rlpy.algos.IQLConfig(batch_size=B, actor_encoder_factory=enc, critic_encoder_factory=enc,
                                   value_encoder_factory=enc).create(device="cpu:0")
     algo.build_with_dataset(ds)
-    for _ in range(30):
-        algo.update(ds.sample_transition_batch(B))
-    t0 = time.perf_counter()
-    for _ in range(updates):
-        algo.update(ds.sample_transition_batch(B))
-    return updates / (time.perf_counter() - t0)
+
+    def run(n: int) -> float:
+        t0 = time.perf_counter()
+        for _ in range(n):
+            algo.update(ds.sample_transition_batch(B))
+        return time.perf_counter() - t0
+
+    return run
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--updates", type=int, default=400)
+    ap.add_argument("--updates", type=int, default=200, help="timed updates per round and implementation")
+    ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--clusters", type=int, default=3)
     ap.add_argument("--rows", type=int, default=20000)
@@ -132,20 +135,31 @@ def main():
     k = args.clusters
     data = synthetic(args.rows, k)
     gf = matmul_gflops()
-    ours = bench_ours(data, k, args.updates)
+    runners = {"ours": ours_runner(data, k)}
     try:
-        theirs = bench_d3rlpy(data, args.updates)
+        runners["d3rlpy"] = d3rlpy_runner(data)
     except ImportError:
-        theirs = float("nan")
         print("d3rlpy not installed: pip install -c constraints.txt d3rlpy==2.8.1 (extra 'bench')")
+    for run in runners.values():
+        run(30)  # warm-up
+    # alternate the two in rounds, so a slow spell of the machine hits both
+    rates = {name: [] for name in runners}
+    for _ in range(args.rounds):
+        for name, run in runners.items():
+            rates[name].append(args.updates / run(args.updates))
+    ours = float(np.median(rates["ours"]))
+    theirs = float(np.median(rates["d3rlpy"])) if "d3rlpy" in rates else float("nan")
+    pair_ratios = [o / t for o, t in zip(rates["ours"], rates.get("d3rlpy", []))]
     f_ours, f_d3 = our_update_flops(k), d3rlpy_update_flops(k)
-    print(f"threads {args.threads}, batch {B}, hidden {HID}x{HID}, {args.updates} timed updates each")
+    print(f"threads {args.threads}, batch {B}, hidden {HID}x{HID}, {args.rounds} rounds of "
+          f"{args.updates} timed updates each, medians")
     print(f"256x256 float32 matmul: {gf:.1f} GFLOP/s")
     print(f"this IQL  : {ours:8.1f} updates/s  {f_ours / 1e6:6.1f} MFLOP/update  "
           f"{ours * f_ours / 1e9:6.1f} GFLOP/s = {ours * f_ours / 1e9 / gf:5.1%} of matmul limit")
     print(f"d3rlpy IQL: {theirs:8.1f} updates/s  {f_d3 / 1e6:6.1f} MFLOP/update  "
           f"{theirs * f_d3 / 1e9:6.1f} GFLOP/s = {theirs * f_d3 / 1e9 / gf:5.1%} of matmul limit")
-    print(f"speed-up (updates/s): {ours / theirs:.2f}x  (target >= 2x)")
+    print(f"speed-up (updates/s): {ours / theirs:.2f}x  (target >= 2x); per round: "
+          + ", ".join(f"{x:.2f}x" for x in pair_ratios))
 
 
 if __name__ == "__main__":

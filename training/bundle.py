@@ -60,7 +60,7 @@ def write_bundle(out: str | Path, *, config: dict, state: dict[str, torch.Tensor
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
     try:
         (tmp / "config.json").write_text(json.dumps(to_jsonable(config), indent=2, sort_keys=True))
-        save_file({k: v.detach().contiguous().cpu() for k, v in state.items()}, str(tmp / "model.safetensors"))
+        save_file({k: v.detach().cpu().clone(memory_format=torch.contiguous_format) for k, v in state.items()}, str(tmp / "model.safetensors"))
         (tmp / "normalisation.json").write_text(json.dumps(to_jsonable(normalisation), indent=2))
         (tmp / "metrics.json").write_text(json.dumps(to_jsonable(metrics), indent=2))
         (tmp / "feature_spec.json").write_text(json.dumps(

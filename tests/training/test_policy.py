@@ -8,7 +8,7 @@ import pytest
 import torch
 
 import training
-from training.policy.iql import DualHeadActor, DualHeadIQL, IQLTrainer, StackedMLP
+from training.policy.iql import DualHeadActor, DualHeadIQL, IQLTrainer
 from training.policy.train import PolicyConfig, run, transitions
 
 
@@ -20,17 +20,14 @@ def test_transitions_stay_in_episode():
     assert done.tolist() == [0, 1, 1, 0, 1]
 
 
-def test_stacked_critics_match_separate_mlps():
+def test_q_min_is_the_smaller_critic():
     torch.manual_seed(0)
-    net = StackedMLP(2, 5, (8, 8), 1)
-    x = torch.randn(4, 5)
-    out = net(x)
-    for e in range(2):
-        h = x
-        for i, (w, b) in enumerate(zip(net.weights, net.biases)):
-            h = h @ w[e] + b[e]
-            h = torch.relu(h) if i < 2 else h
-        assert torch.allclose(out[e], h, atol=1e-6)
+    m = DualHeadIQL(2, (8, 8))
+    b, a = torch.randn(5, 5), torch.rand(5, 3)
+    ba = torch.cat([b, a], -1)
+    want = torch.minimum(m.critics[0](ba), m.critics[1](ba)).squeeze(-1)
+    assert torch.equal(m.q_min(b, a), want)
+    assert torch.equal(m.q_min(b, a, target=True), want)  # targets start as copies
 
 
 def test_depth_head_sees_p_only():

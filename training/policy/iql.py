@@ -3,26 +3,39 @@
 Belief states are ``b = [o_std; p]`` with ``o_std`` the standardised [dT_hat, F_rms, S_ent] and ``p``
 the frozen classifier's K probabilities; actions are normalised to [-1, 1] in the order
 [v_f, n, a_p].
+
+The update differentiates by hand: every network is a ReLU MLP, so its backward pass is three
+matrix products per layer, written straight into one flat gradient buffer per optimiser group.
+Each loss has its gradient beside it as a pure function; the tests check both the pieces and the
+whole update against ``torch.autograd``.
 """
 
 from __future__ import annotations
 
-import itertools
 import math
 
 import torch
 from torch import nn
 
+from training.policy.optim import FlatAdam, flatten_parameters
+
 N_OBS = 3  # [dT_hat, F_rms, S_ent]
 
 
-# ---------------------------------------------------------------- losses (pure functions)
+# ---------------------------------------------------------------- losses and their gradients
 def expectile_loss(diff: torch.Tensor, tau: float) -> torch.Tensor:
     """Mean of |tau - 1(diff < 0)| * diff^2, with ``diff = Q - V`` (IQL value loss), shape () ."""
     if not 0 < tau < 1:
         raise ValueError(f"tau must be in (0, 1), got {tau}")
     weight = torch.where(diff < 0, 1.0 - tau, tau)
     return (weight * diff.square()).mean()
+
+
+def expectile_loss_grad(diff: torch.Tensor, tau: float) -> torch.Tensor:
+    """d expectile_loss / d diff, same shape as ``diff``."""
+    if not 0 < tau < 1:
+        raise ValueError(f"tau must be in (0, 1), got {tau}")
+    return torch.where(diff < 0, 1.0 - tau, tau) * diff * (2.0 / diff.numel())
 
 
 def advantage_weights(adv: torch.Tensor, beta: float, w_max: float) -> torch.Tensor:
@@ -37,6 +50,11 @@ def awr_loss(pi: torch.Tensor, a: torch.Tensor, w: torch.Tensor) -> torch.Tensor
     return (w * (pi - a).square().sum(-1)).mean()
 
 
+def awr_loss_grad(pi: torch.Tensor, a: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+    """d awr_loss / d pi (weights held fixed), shape of ``pi``."""
+    return (pi - a) * (w * (2.0 / len(w))).unsqueeze(-1)
+
+
 def diversity_loss(depth_per_cluster: torch.Tensor, margin: float) -> torch.Tensor:
     """Eq. 12: (1/|C|) sum_{i<j} max(0, m - |h_p(e_i) - h_p(e_j)|).
 
@@ -48,34 +66,15 @@ def diversity_loss(depth_per_cluster: torch.Tensor, margin: float) -> torch.Tens
     return torch.relu(margin - gap[iu[0], iu[1]]).sum() / k
 
 
+def diversity_loss_grad(depth_per_cluster: torch.Tensor, margin: float) -> torch.Tensor:
+    """d diversity_loss / d depth_per_cluster, (K,): each active pair pushes its two depths apart."""
+    k = depth_per_cluster.shape[0]
+    gap = depth_per_cluster[:, None] - depth_per_cluster[None, :]
+    active = (gap.abs() < margin).to(gap.dtype)  # the diagonal has gap 0 but sign 0
+    return -(torch.sign(gap) * active).sum(1) / k
+
+
 # ---------------------------------------------------------------- networks
-class StackedMLP(nn.Module):
-    """``E`` independent ReLU MLPs evaluated in one batched matmul per layer (``torch.baddbmm``).
-
-    ``forward(x)``: x (batch, d_in) -> (E, batch, d_out).
-    """
-
-    def __init__(self, n_members: int, d_in: int, hidden: tuple[int, ...], d_out: int):
-        super().__init__()
-        dims = (d_in, *hidden, d_out)
-        self.weights = nn.ParameterList()
-        self.biases = nn.ParameterList()
-        for i, o in itertools.pairwise(dims):
-            bound = 1.0 / math.sqrt(i)
-            self.weights.append(nn.Parameter(torch.empty(n_members, i, o).uniform_(-bound, bound)))
-            self.biases.append(nn.Parameter(torch.empty(n_members, 1, o).uniform_(-bound, bound)))
-        self.n_members = n_members
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        h = x.unsqueeze(0).expand(self.n_members, *x.shape)
-        last = len(self.weights) - 1
-        for i, (w, b) in enumerate(zip(self.weights, self.biases)):
-            h = torch.baddbmm(b, h, w)
-            if i < last:
-                h = torch.relu(h)
-        return h
-
-
 def mlp(d_in: int, hidden: tuple[int, ...], d_out: int) -> nn.Sequential:
     layers, d = [], d_in
     for h in hidden:
@@ -107,26 +106,69 @@ class DualHeadActor(nn.Module):
 
 
 class DualHeadIQL(nn.Module):
-    """Value net V, twin critics Q1, Q2 (stacked) with a Polyak target, dual-head actor."""
+    """Value net V, twin critics Q1, Q2 with Polyak targets, dual-head actor."""
 
     def __init__(self, n_clusters: int, hidden: tuple[int, ...] = (256, 256)):
         super().__init__()
         d_b = N_OBS + n_clusters
         self.value = mlp(d_b, hidden, 1)
-        self.critic = StackedMLP(2, d_b + 3, hidden, 1)
-        self.critic_target = StackedMLP(2, d_b + 3, hidden, 1)
-        self.critic_target.load_state_dict(self.critic.state_dict())
-        self.critic_target.requires_grad_(False)
+        self.critics = nn.ModuleList([mlp(d_b + 3, hidden, 1) for _ in range(2)])
+        self.critic_targets = nn.ModuleList([mlp(d_b + 3, hidden, 1) for _ in range(2)])
+        self.critic_targets.load_state_dict(self.critics.state_dict())
+        self.critic_targets.requires_grad_(False)
         self.actor = DualHeadActor(n_clusters, hidden)
 
     def q_min(self, b: torch.Tensor, a: torch.Tensor, target: bool = False) -> torch.Tensor:
         """min_i Q_i(b, a), (batch,)."""
-        net = self.critic_target if target else self.critic
-        return net(torch.cat([b, a], dim=-1)).squeeze(-1).amin(0)
+        nets = self.critic_targets if target else self.critics
+        ba = torch.cat([b, a], dim=-1)
+        return torch.minimum(nets[0](ba), nets[1](ba)).squeeze(-1)
+
+
+# ---------------------------------------------------------------- hand-differentiated MLP passes
+class MLPPass:
+    """Forward and backward passes of a ReLU ``nn.Sequential`` of ``nn.Linear`` layers, by hand.
+
+    Holds views of each layer's weight, its transpose, bias and gradients, taken once: build it
+    after the parameters have reached their final storage (``flatten_parameters``).
+    """
+
+    def __init__(self, net: nn.Sequential):
+        self.layers = [(m.weight, m.weight.t(), m.bias, m.weight.grad, m.bias.grad)
+                       for m in net if isinstance(m, nn.Linear)]
+
+    @torch.no_grad()
+    def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
+        """Inputs of every layer plus the output: [x, h1, ..., out] (ReLU applied in place)."""
+        acts, h, last = [x], x, len(self.layers) - 1
+        for i, (_, w_t, bias, _, _) in enumerate(self.layers):
+            h = torch.addmm(bias, h, w_t)
+            if i < last:
+                h.relu_()
+            acts.append(h)
+        return acts
+
+    @torch.no_grad()
+    def backward(self, acts: list[torch.Tensor], g_out: torch.Tensor) -> None:
+        """Write dL/dW and dL/db of every layer into its ``.grad`` (overwriting) from dL/d out.
+
+        Only the first ``len(g_out)`` rows of ``acts`` take part, so a forward pass may carry extra
+        rows that are not trained (the value net's V(b') rows).
+        """
+        rows = len(g_out)
+        if rows != len(acts[0]):
+            acts = [h[:rows] for h in acts]
+        g = g_out
+        for i in range(len(self.layers) - 1, -1, -1):
+            w, _, _, grad_w, grad_b = self.layers[i]
+            torch.mm(g.t(), acts[i], out=grad_w)
+            torch.sum(g, 0, out=grad_b)
+            if i:
+                g = torch.ops.aten.threshold_backward(torch.mm(g, w), acts[i], 0.0)
 
 
 class IQLTrainer:
-    """One fused optimisation step for V, Q1, Q2 and the actor (disjoint parameters, one backward).
+    """One optimisation step for V, Q1, Q2 and the actor, differentiated by hand.
 
     Per step (Algorithm 1): L_V = expectile(minQ_target(b, a) - V(b)); y = r + gamma (1 - d) V(b');
     L_Q = sum_i E[(Q_i(b, a) - y)^2]; A = minQ_target(b, a) - V(b); w = clip(exp(A / beta), 0, w_max);
@@ -140,33 +182,49 @@ class IQLTrainer:
         self.m = model
         self.gamma, self.tau, self.beta, self.w_max = gamma, tau, beta, w_max
         self.polyak, self.margin, self.lambda_ap = polyak, margin, lambda_ap
-        groups = [{"params": list(model.value.parameters()), "lr": lr_v},
-                  {"params": list(model.critic.parameters()), "lr": lr_q},
-                  {"params": list(model.actor.parameters()), "lr": lr_pi}]
-        try:
-            self.opt = torch.optim.Adam(groups, fused=True)
-        except (RuntimeError, TypeError):
-            self.opt = torch.optim.Adam(groups, foreach=True)
-        self._online = list(model.critic.parameters())
-        self._target = list(model.critic_target.parameters())
+        flats = [flatten_parameters(list(net.parameters()))
+                 for net in (model.value, model.critics, model.actor)]
+        self._critic_flat = flats[1][0]
+        self._target_flat = flatten_parameters(list(model.critic_targets.parameters()))[0]
+        self.opt = FlatAdam([(f, g, lr) for (f, g), lr in zip(flats, (lr_v, lr_q, lr_pi))])
+        self.value = MLPPass(model.value)
+        self.critics = [MLPPass(q) for q in model.critics]
+        self.targets = [MLPPass(q) for q in model.critic_targets]
+        self.vn_head = MLPPass(model.actor.feed_speed_head)
+        self.depth_head = MLPPass(model.actor.depth_head)
         self._eye = torch.eye(model.actor.n_clusters)
 
+    @torch.no_grad()
     def step(self, b, a, r, b2, done) -> torch.Tensor:
         """One update on a batch; returns tensor [value_loss, critic_loss, actor_loss]."""
-        m = self.m
-        with torch.no_grad():
-            q_t = m.q_min(b, a, target=True)
-            y = r + self.gamma * (1.0 - done) * m.value(b2).squeeze(-1)
-        v = m.value(b).squeeze(-1)
-        value_loss = expectile_loss(q_t - v, self.tau)
-        q = m.critic(torch.cat([b, a], dim=-1)).squeeze(-1)
-        critic_loss = (q - y).square().mean(-1).sum()
-        w = advantage_weights(q_t - v.detach(), self.beta, self.w_max)
-        actor_loss = awr_loss(m.actor(b), a, w) + self.lambda_ap * diversity_loss(
-            m.actor.depth(self._eye), self.margin)
-        self.opt.zero_grad(set_to_none=True)
-        (value_loss + critic_loss + actor_loss).backward()
+        n = len(b)
+        ba = torch.cat([b, a], dim=-1)
+        q_t = torch.minimum(*(t.forward(ba)[-1] for t in self.targets)).squeeze(-1)
+        v_acts = self.value.forward(torch.cat([b, b2]))  # V(b) trains, V(b') is the target
+        v, v2 = v_acts[-1].squeeze(-1).split(n)
+        y = r + self.gamma * (1.0 - done) * v2
+        diff = q_t - v
+        value_loss = expectile_loss(diff, self.tau)
+        self.value.backward(v_acts, -expectile_loss_grad(diff, self.tau).unsqueeze(-1))
+
+        critic_loss = torch.zeros(())
+        for q_net in self.critics:
+            q_acts = q_net.forward(ba)
+            err = q_acts[-1].squeeze(-1) - y
+            critic_loss += err.square().mean()
+            q_net.backward(q_acts, (err * (2.0 / n)).unsqueeze(-1))
+
+        w = advantage_weights(diff, self.beta, self.w_max)
+        vn_acts = self.vn_head.forward(b)
+        d_acts = self.depth_head.forward(torch.cat([b[:, N_OBS:], self._eye]))
+        vn, depth = vn_acts[-1].tanh(), d_acts[-1].squeeze(-1).tanh()
+        pi = torch.cat([vn, depth[:n].unsqueeze(-1)], dim=-1)
+        actor_loss = awr_loss(pi, a, w) + self.lambda_ap * diversity_loss(depth[n:], self.margin)
+        g_pi = awr_loss_grad(pi, a, w)
+        g_depth = torch.cat([g_pi[:, 2], self.lambda_ap * diversity_loss_grad(depth[n:], self.margin)])
+        self.vn_head.backward(vn_acts, g_pi[:, :2] * (1.0 - vn.square()))
+        self.depth_head.backward(d_acts, (g_depth * (1.0 - depth.square())).unsqueeze(-1))
+
         self.opt.step()
-        with torch.no_grad():
-            torch._foreach_lerp_(self._target, self._online, self.polyak)
-        return torch.stack([value_loss.detach(), critic_loss.detach(), actor_loss.detach()])
+        self._target_flat.lerp_(self._critic_flat, self.polyak)
+        return torch.stack([value_loss, critic_loss, actor_loss])
