@@ -15,6 +15,8 @@ import numpy as np
 
 from features import FeatureSpec, StreamingExtractor
 
+V_REF_FEED = 3.0  # [mm/s] feed assumed by the thermal bound when the caller gives none
+
 
 @dataclass
 class Decision:
@@ -28,6 +30,7 @@ class Decision:
     action: tuple[float, float, float]
     valid: bool = True
     fault: str | None = None
+    dT_bound: float | None = None  # the grey-box thermal bound [C] (None: the bundle has none)
 
 
 class DecisionLoop:
@@ -61,19 +64,25 @@ class DecisionLoop:
         self._rows = 0
         self._last: dict | None = None
         self.lo, self.hi = np.asarray(action_range[0], float), np.asarray(action_range[1], float)
+        tb = getattr(observer, "thermal_bound", None)
+        self._bound = tb.filter() if tb is not None else None
+        self.dT_bound: float | None = None
 
     @property
     def rows_seen(self) -> int:
         """Feature windows completed since the start of the trial."""
         return self._rows
 
-    def feed(self, force_n: np.ndarray, audio_pa: np.ndarray, n_rpm: float) -> int:
-        """Append DAQ samples (force (n, 6) [N, N m], audio (n,) [Pa]) at spindle speed ``n_rpm``;
-        returns the number of feature windows completed."""
+    def feed(self, force_n: np.ndarray, audio_pa: np.ndarray, n_rpm: float, v_f_mm_s: float = V_REF_FEED) -> int:
+        """Append DAQ samples (force (n, 6) [N, N m], audio (n,) [Pa]) at spindle speed ``n_rpm`` and
+        commanded feed ``v_f_mm_s``; returns the number of feature windows completed."""
         out = self.extractor.push(force_n, audio_pa, n_rpm=n_rpm)
         m = len(out["f_rms"])
         if m == 0:
             return 0
+        if self._bound is not None:
+            for f in out["f_rms"]:
+                self.dT_bound = self._bound.update(float(f), n_rpm, v_f_mm_s)
         block = np.column_stack([out[c] for c in self.observer.input_columns])
         hist = self._hist
         for row in block[-self.h:]:
@@ -114,4 +123,4 @@ class DecisionLoop:
         if np.any(arr < self.lo) or np.any(arr > self.hi):
             return Decision(t_ns, dT_hat, f, s, p, a, False, f"policy action {tuple(round(x, 3) for x in a)} "
                                                              "is out of range")
-        return Decision(t_ns, dT_hat, f, s, p, a)
+        return Decision(t_ns, dT_hat, f, s, p, a, dT_bound=self.dT_bound)

@@ -52,7 +52,11 @@ class ServoConfig:
 
 @dataclass(frozen=True)
 class SafetyConfig:
-    """Hard limits sit ``*_margin`` above the policy thresholds; watchdog timeouts in s."""
+    """Hard limits sit ``*_margin`` above the policy thresholds; watchdog timeouts in s.
+
+    ``thermal_hold``: hold the feed while max(dT_hat, thermal bound) is above ``dT_max_c``, until it is
+    ``thermal_hysteresis_c`` below; retract when a dwell lasts longer than ``thermal_hold_max_s``.
+    """
 
     f_max_n: float = F_MAX_N
     dT_max_c: float = DT_MAX_C
@@ -68,6 +72,9 @@ class SafetyConfig:
     min_clearance_mm: float = 0.3
     retract_mm: float = 5.0
     dT_hat_range_c: tuple[float, float] = (-10.0, 150.0)
+    thermal_hold: bool = True
+    thermal_hysteresis_c: float = 2.0
+    thermal_hold_max_s: float = 30.0
 
     @property
     def force_limit_n(self) -> float:
@@ -78,11 +85,11 @@ class SafetyConfig:
         return self.dT_max_c + self.dT_margin_c
 
     def __post_init__(self):
-        for name in ("force_margin_n", "dT_margin_c", "dura_margin_mm", "min_clearance_mm"):
+        for name in ("force_margin_n", "dT_margin_c", "dura_margin_mm", "min_clearance_mm", "thermal_hysteresis_c"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         for name in ("daq_timeout_s", "camera_timeout_s", "robot_timeout_s", "hold_s", "retract_mm",
-                     "tracking_limit_mm", "frozen_window_s"):
+                     "tracking_limit_mm", "frozen_window_s", "thermal_hold_max_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
 

@@ -98,7 +98,7 @@ class ClosedLoop:
             self._daq_codes_prev = f[-1].copy()
             phys = blk.codes * self._scale
             n_rpm = self.n_meas if self.n_meas > 0 else self.n
-            if self.decision.feed(phys[:, self._force_idx], phys[:, self._audio_idx], n_rpm):
+            if self.decision.feed(phys[:, self._force_idx], phys[:, self._audio_idx], n_rpm, self.v_f):
                 self.f_rms = self.decision._last["f_rms"]
                 self.rec.window_f_rms.append(self.f_rms)
         for fr in rig.camera.read():
@@ -183,7 +183,7 @@ class ClosedLoop:
             track = float(np.linalg.norm(p_cmd - self.p_meas_m)) * 1e3
         same = 0.0 if self._daq_same_since is None else (t_ns - self._daq_same_since) / 1e9
         st = SensorStatus(t_ns, self.last["daq"], self.last["camera"], self.last["robot"], same, self.f_rms,
-                          self.dT_hat, track, float(p_bone[2]), limit)
+                          self.dT_hat, track, float(p_bone[2]), limit, self.decision.dT_bound)
         mode = saf.update(st)
         if mode == MODE_RETRACT and not self.retracting:
             self._retract(t_ns)
@@ -218,7 +218,8 @@ class ClosedLoop:
         self.dT_hat = d.dT_hat if math.isfinite(d.dT_hat) else None
         if not d.valid or self.retracting:
             return
-        self.writer.add_event(t_ns, "belief", {"dT_hat": d.dT_hat, "f_rms": d.f_rms, "s_ent": d.s_ent, "p": list(d.p)})
+        self.writer.add_event(t_ns, "belief", {"dT_hat": d.dT_hat, "f_rms": d.f_rms, "s_ent": d.s_ent, "p": list(d.p),
+                                               "dT_bound": d.dT_bound})
         v_f, n, a_p = d.action
         self.writer.add_event(t_ns, "action", {"v_f": v_f, "n": n, "a_p": a_p, "source": self.source})
         self.v_f = v_f

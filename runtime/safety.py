@@ -1,6 +1,10 @@
 """Safety supervisor between the decision loop and the devices.
 
-Hard limits (force, temperature, dura) retract at once; watchdog faults (stale DAQ, camera or robot
+Hard limits (force, temperature, dura) retract at once. The temperature the supervisor checks is the
+larger of the observer's dT_hat and the grey-box thermal bound (a physical model of the heat input that
+extrapolates where the network may not). Above the policy's own threshold ``dT_max`` it holds the feed
+until that temperature has fallen ``thermal_hysteresis_c`` below it (a cooling dwell), and retracts if
+it has not within ``thermal_hold_max_s``. Watchdog faults (stale DAQ, camera or robot
 state, frozen DAQ, NaN or out-of-range observer/policy output, refused servo commands, tracking error)
 hold the feed and retract when they persist longer than ``hold_s``. Retract is latched: once started the
 trial ends. Every intervention is recorded as an event ``(t_ns, detail)`` with ``detail["cause"]`` and
@@ -30,6 +34,7 @@ class SensorStatus:
     tracking_error_mm: float | None
     z_ref_mm: float | None = None
     z_limit_mm: float | None = None
+    dT_bound_c: float | None = None
 
 
 class SafetySupervisor:
@@ -44,6 +49,7 @@ class SafetySupervisor:
         self._decision_fault: str | None = None
         self._servo_fault: str | None = None
         self.retract_cause: str | None = None
+        self._thermal_since: int | None = None  # onset of the current cooling dwell
 
     # ---- inputs from the loops --------------------------------------------------------------
     def decision_fault(self, reason: str | None) -> None:
@@ -99,11 +105,15 @@ class SafetySupervisor:
         if s.f_rms_n is not None and s.f_rms_n > c.force_limit_n:
             return self.trip(s.t_ns, "force", f"F_rms {s.f_rms_n:.1f} N above the hard limit {c.force_limit_n:.1f} N",
                              value=s.f_rms_n)
-        if s.dT_hat_c is not None and s.dT_hat_c > c.dT_limit_c:
-            return self.trip(s.t_ns, "temperature", f"dT_hat {s.dT_hat_c:.1f} C above the hard limit "
-                             f"{c.dT_limit_c:.1f} C", value=s.dT_hat_c)
+        temp, source = self.temperature(s)
+        if temp is not None and temp > c.dT_limit_c:
+            return self.trip(s.t_ns, "temperature", f"{source} {temp:.1f} C above the hard limit "
+                             f"{c.dT_limit_c:.1f} C", value=temp, source=source)
         if s.z_ref_mm is not None and s.z_limit_mm is not None and s.z_ref_mm < s.z_limit_mm:
             return self.trip(s.t_ns, "dura", f"target z {s.z_ref_mm:.2f} mm below the limit {s.z_limit_mm:.2f} mm")
+        cooling = self._thermal_dwell(s, temp, source)
+        if cooling is not None:
+            return cooling
         faults = self.soft_faults(s)
         for cause in list(self._since):
             if cause not in faults:
@@ -115,8 +125,37 @@ class SafetySupervisor:
                 self._event(s.t_ns, cause, "hold", reason)
             elif (s.t_ns - self._since[cause]) / 1e9 > c.hold_s:
                 return self.trip(s.t_ns, cause, f"{reason}; persisted beyond {c.hold_s} s")
-        self.mode = HOLD if faults else RUN
+        self.mode = HOLD if faults or self._thermal_since is not None else RUN
         return self.mode
+
+    @staticmethod
+    def temperature(s: SensorStatus) -> tuple[float | None, str]:
+        """The temperature rise the limits act on: max(dT_hat, thermal bound), and which one it is."""
+        cues = [(v, name) for v, name in ((s.dT_hat_c, "dT_hat"), (s.dT_bound_c, "thermal bound"))
+                if v is not None]
+        if not cues:
+            return None, ""
+        return max(cues)
+
+    def _thermal_dwell(self, s: SensorStatus, temp: float | None, source: str) -> str | None:
+        """Start, end or time out the cooling dwell; returns a mode only when it retracts."""
+        c = self.cfg
+        if not c.thermal_hold or temp is None:
+            return None
+        if self._thermal_since is None:
+            if temp > c.dT_max_c:
+                self._thermal_since = s.t_ns
+                self._event(s.t_ns, "temperature_dwell", "hold", f"{source} {temp:.1f} C above the policy "
+                            f"threshold {c.dT_max_c:.1f} C: feed held to cool", value=temp, source=source)
+        elif temp < c.dT_max_c - c.thermal_hysteresis_c:
+            self._event(s.t_ns, "temperature_dwell", "resume", f"{source} {temp:.1f} C: cooled",
+                        held_s=(s.t_ns - self._thermal_since) / 1e9)
+            self._thermal_since = None
+        elif (s.t_ns - self._thermal_since) / 1e9 > c.thermal_hold_max_s:
+            return self.trip(s.t_ns, "temperature", f"{source} {temp:.1f} C still above "
+                             f"{c.dT_max_c - c.thermal_hysteresis_c:.1f} C after a {c.thermal_hold_max_s:g} s "
+                             "cooling dwell", value=temp, source=source)
+        return None
 
     def interventions(self) -> list[dict]:
         """Every event as ``{t_ns, cause, action, reason, ...}`` for the summary."""

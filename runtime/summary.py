@@ -22,7 +22,8 @@ def trial_metrics(decisions: list[Decision], window_f_rms: np.ndarray, hop_s: fl
 
     Returns
     -------
-    dict with ``max_force``, ``max_dT``, ``max_dT_hat``, ``time_over_force_s``, ``time_over_dT_s``,
+    dict with ``max_force``, ``max_dT``, ``max_dT_hat``, ``max_dT_bound`` (the thermal bound's
+    largest value, None without one), ``time_over_force_s``, ``time_over_dT_s``,
     ``return`` (sum of eq. 9 rewards over the valid decision ticks), ``penalty_activations``.
     """
     from training.policy.reward import reward, safety_penalty
@@ -40,6 +41,8 @@ def trial_metrics(decisions: list[Decision], window_f_rms: np.ndarray, hop_s: fl
     else:
         out["max_dT"], out["time_over_dT_s"] = None, None
     out["max_dT_hat"] = float(max(d.dT_hat for d in valid)) if valid else None
+    bounds = [d.dT_bound for d in decisions if d.dT_bound is not None and np.isfinite(d.dT_bound)]
+    out["max_dT_bound"] = float(max(bounds)) if bounds else None
     if valid:
         v = np.array([d.action[0] for d in valid])
         ap = np.array([d.action[2] for d in valid])

@@ -166,3 +166,37 @@ def test_cli_run_and_compare(bundles_dir, tmp_path):
     r = runner.invoke(main, ["compare", str(tmp_path / "empty_missing")])
     assert r.exit_code == 1
     assert "Examples" in runner.invoke(main, ["run", "--help"]).output
+
+
+class _BlindObserver:
+    """An observer outside its domain: it reports a fifth of the rise (fault injection)."""
+
+    def __init__(self, inner):
+        self._inner = inner
+        self.input_columns, self.history = inner.input_columns, inner.history
+        self.thermal_bound = inner.thermal_bound
+
+    def predict_latest(self, h):
+        return 0.2 * self._inner.predict_latest(h)
+
+
+def test_thermal_bound_cools_a_cut_the_observer_underestimates(bundles_dir, bundles, tmp_path):
+    from dataclasses import replace
+
+    from runtime.config import SafetyConfig
+
+    def blind(rig, decision):
+        decision.observer = _BlindObserver(decision.observer)
+
+    runs = {}
+    for hold in (False, True):
+        cfg = cfg_for(bundles_dir, tmp_path / str(hold), max_duration_s=60.0,
+                      safety=replace(SafetyConfig(), dT_max_c=6.0, dT_margin_c=30.0, thermal_hold=hold))
+        runs[hold] = run_trial(cfg, bundles, 0, constant=True, wrap=blind)
+    off, on = runs[False], runs[True]
+    assert off["completed"] and on["completed"]
+    assert off["max_dT_hat"] < 6.0 < off["max_dT"]  # the blind observer never sees the threshold
+    dwell = [i for i in on["interventions"] if i["cause"] == "temperature_dwell"]
+    assert dwell and dwell[0]["action"] == "hold" and dwell[0]["source"] == "thermal bound"
+    assert on["cooling_dwell_s"] > 0.5 and on["duration_s"] > off["duration_s"]
+    assert on["max_dT"] < off["max_dT"] - 1.0  # the dwells kept the true rise lower

@@ -12,6 +12,7 @@ from training.bundle import read_bundle
 from training.dataset import history_windows, pad_history
 from training.errors import DataError
 from training.observer.model import ObserverNet
+from training.observer.thermal_bound import ThermalBound
 
 
 def build_net(cfg: dict, n_inputs: int) -> ObserverNet:
@@ -31,6 +32,8 @@ class Observer:
     history : int
         Window length H in rows (50 ms hop by default, so 40 rows = 2 s).
     feature_spec_hash : str
+    thermal_bound : ThermalBound or None
+        The grey-box temperature bound fitted beside the network (the supervisor's second cue).
     config, metrics : dict
     """
 
@@ -45,6 +48,8 @@ class Observer:
         self._std = np.asarray(normalisation["std"], dtype=np.float64)
         self._t_mean = float(normalisation["target_mean"])
         self._t_std = float(normalisation["target_std"])
+        tb = config.get("thermal_bound")
+        self.thermal_bound = ThermalBound.from_dict(tb) if tb else None
 
     @property
     def n_inputs(self) -> int:

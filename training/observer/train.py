@@ -17,6 +17,7 @@ from training.dataset import Dataset, history_windows, load_dataset, modality_co
 from training.errors import DataError, UsageError
 from training.metrics import regression_metrics
 from training.observer.infer import Observer, build_net
+from training.observer.thermal_bound import ThermalBound, fit_thermal_bound
 
 
 @dataclass(frozen=True)
@@ -101,6 +102,27 @@ def _masked_loss(net, split: _Split, batch: int) -> float:
     return total / len(idx)
 
 
+def _bound_runs(ds: Dataset, sessions: list[str]):
+    """(f_rms, n, v_f, dT_label, label_ok) per session, in time order, for the thermal bound."""
+    f = ds.frame.filter(ds.frame["session_id"].is_in(sessions))
+    for _, g in f.group_by("session_id", maintain_order=True):
+        g = g.sort("t_ns")
+        yield (g["f_rms"].to_numpy(), g["n"].to_numpy(), g["v_f"].to_numpy(),
+               g["dT_label"].cast(float).fill_null(np.nan).to_numpy(), g["label_ok"].to_numpy())
+
+
+def bound_metrics(bound: ThermalBound, runs) -> dict:
+    """MAE of the bound without its margin, and the share of labels at or below the bound."""
+    err, below = [], []
+    for f, n, v, d, ok in runs:
+        ok = np.asarray(ok, bool)
+        est = bound.predict(f, n, v)[ok]
+        err.append(est - bound.margin_c - d[ok])
+        below.append(d[ok] <= est)
+    e, b = np.concatenate(err), np.concatenate(below)
+    return {"mae": float(np.abs(e).mean()) if e.size else None, "coverage": float(b.mean()) if b.size else None}
+
+
 def fit_normalisation(ds: Dataset, sessions: list[str], cols: list[str]) -> dict:
     """Mean/std per input column (all rows) and of dT_label (label_ok rows) on ``sessions`` only."""
     f = ds.frame.filter(ds.frame["session_id"].is_in(sessions))
@@ -174,7 +196,10 @@ def run(config: ObserverConfig, progress: Callable[[dict], None] | None = None) 
             if stale >= config.patience:
                 break
     net.load_state_dict(best_state)
+    hop_s = float((ds.manifest.get("feature_spec") or {}).get("hop_s", 0.05))
+    bound = fit_thermal_bound(_bound_runs(ds, train_s), hop_s)
     full_cfg = {**cfg, "kind": "observer", "feature_spec_hash": ds.feature_spec_hash,
+                "thermal_bound": bound.to_dict(),
                 "dataset_manifest_sha256": ds.manifest_sha256, "input_columns": cols,
                 "splits": {"train": train_s, "val": val_s, "test": test_s, "holdout": holdout}}
     obs = Observer(net, full_cfg, norm)
@@ -188,6 +213,8 @@ def run(config: ObserverConfig, progress: Callable[[dict], None] | None = None) 
     m_test, p_test = evaluate(te)
     m_hold, p_hold = evaluate(ho)
     metrics = {"test": m_test, "holdout": m_hold, "best_val_loss": best,
+               "thermal_bound": {"train": {"r2": bound.r2, "mae": bound.mae_c, "margin_c": bound.margin_c},
+                                 "holdout": bound_metrics(bound, _bound_runs(ds, holdout)) if holdout else None},
                "epochs_run": len(curves["epoch"]), "curves": curves, "modality": config.modality}
 
     def extra(folder: Path):

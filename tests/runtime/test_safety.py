@@ -1,0 +1,59 @@
+"""Safety supervisor: hard limits on max(dT_hat, thermal bound), the cooling dwell, watchdog holds."""
+
+import pytest
+
+from runtime.config import SafetyConfig
+from runtime.safety import HOLD, RETRACT, RUN, SafetySupervisor, SensorStatus
+
+S = 1_000_000_000
+
+
+def status(t_s, dT_hat=None, bound=None, f=5.0):
+    t = int(t_s * S)
+    return SensorStatus(t, t, t, t, 0.0, f, dT_hat, 0.0, dT_bound_c=bound)
+
+
+def test_bound_above_hard_limit_retracts_even_when_dT_hat_is_low():
+    sup = SafetySupervisor(SafetyConfig(), 0)
+    assert sup.update(status(0.01, dT_hat=20.0, bound=25.0)) == RUN
+    assert sup.update(status(0.02, dT_hat=20.0, bound=38.5)) == RETRACT
+    assert sup.retract_cause == "temperature"
+    ev = sup.interventions()[-1]
+    assert ev["action"] == "retract" and ev["source"] == "thermal bound" and ev["value"] == 38.5
+
+
+def test_cooling_dwell_holds_until_hysteresis_then_resumes():
+    sup = SafetySupervisor(SafetyConfig(thermal_hysteresis_c=2.0), 0)
+    assert sup.update(status(1.0, dT_hat=25.0, bound=29.9)) == RUN
+    assert sup.update(status(1.1, dT_hat=25.0, bound=30.5)) == HOLD
+    # still held between the threshold and threshold - hysteresis, for longer than hold_s
+    for t in (1.5, 2.0, 3.0):
+        assert sup.update(status(t, dT_hat=25.0, bound=28.5)) == HOLD
+    assert sup.update(status(3.1, dT_hat=25.0, bound=27.9)) == RUN
+    hold, resume = [e for e in sup.interventions() if e["cause"] == "temperature_dwell"]
+    assert hold["action"] == "hold" and resume["action"] == "resume"
+    assert resume["held_s"] == pytest.approx(2.0)
+
+
+def test_dwell_that_does_not_cool_retracts():
+    sup = SafetySupervisor(SafetyConfig(thermal_hold_max_s=5.0), 0)
+    assert sup.update(status(0.0, dT_hat=31.0)) == HOLD
+    assert sup.update(status(4.9, dT_hat=31.0)) == HOLD
+    assert sup.update(status(5.1, dT_hat=31.0)) == RETRACT
+    assert "cooling dwell" in sup.interventions()[-1]["reason"]
+
+
+def test_dwell_can_be_switched_off():
+    sup = SafetySupervisor(SafetyConfig(thermal_hold=False), 0)
+    assert sup.update(status(0.0, dT_hat=35.0, bound=36.0)) == RUN
+    with pytest.raises(ValueError, match="thermal_hold_max_s"):
+        SafetyConfig(thermal_hold_max_s=0.0)
+
+
+def test_watchdog_hold_then_retract_and_temperature_without_cues():
+    sup = SafetySupervisor(SafetyConfig(hold_s=0.3), 0)
+    stale = SensorStatus(int(0.5 * S), None, int(0.5 * S), int(0.5 * S), 0.0, None, None, None)
+    assert sup.update(stale) == HOLD  # no DAQ block since the start, 0.5 s > 0.1 s
+    late = SensorStatus(int(0.9 * S), None, int(0.9 * S), int(0.9 * S), 0.0, None, None, None)
+    assert sup.update(late) == RETRACT and sup.retract_cause == "daq_stale"
+    assert SafetySupervisor.temperature(late) == (None, "")
