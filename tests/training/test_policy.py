@@ -80,3 +80,19 @@ def test_policy_end_to_end(trained_observer, synth_dataset, tmp_path):
         training.load_policy(out, expected_spec_hash="nope")
     with pytest.raises(training.DataError, match="policy"):
         training.load_observer(out)
+
+
+def test_training_is_bit_reproducible(trained_observer, synth_dataset, tiny_observer_config, tmp_path):
+    from training.observer.train import run as run_observer
+
+    obs_path, _ = trained_observer
+    again = tmp_path / "observer"
+    run_observer(tiny_observer_config(synth_dataset, again, holdout_specimen="rib-03"))
+    assert (again / "model.safetensors").read_bytes() == (obs_path / "model.safetensors").read_bytes()
+    outs = []
+    for k in range(2):
+        out = tmp_path / f"policy{k}"
+        run(PolicyConfig(dataset=str(synth_dataset), observer=str(obs_path), out=str(out), steps=60,
+                         hidden=(16, 16), batch_size=64, classifier_epochs=5, log_every=30, write_report=False))
+        outs.append((out / "model.safetensors").read_bytes())
+    assert outs[0] == outs[1]

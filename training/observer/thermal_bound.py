@@ -4,9 +4,9 @@ The CNN-LSTM observer is accurate inside its training domain but, like any regre
 can flatten out outside it (the paper, sec. VI, names the rib -> skull shift as such a risk). The
 bound is a physical model with three fitted numbers, so it extrapolates the way heat does: linearly
 in cutting power. The surface rise of a moving heat source grows with the power and falls with the
-feed roughly as v_f^-0.3 over the feeds used here (Jaeger's moving-source solution, as summarised for
-bone milling by Davidson & James, Med. Eng. Phys. 2003); the cutting power is proportional to the
-force times the spindle speed. So, per feature window (``hop_s`` apart),
+feed (Jaeger's moving-source solution: as v^-0.5 at high Peclet number; the exponent 0.3 is the
+intermediate regime of these feeds); the cutting power is proportional to the force times the
+spindle speed. So, per feature window (``hop_s`` apart),
 
     u = F_rms * n / 1e4 * (V_REF / max(v_f, V_MIN))^0.3
     dT_bound = c_1 lag(u, tau_1) + c_2 lag(u, tau_2) + margin
