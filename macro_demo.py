@@ -160,7 +160,14 @@ def write_report(cfg: DemoConfig, out: Path, timings: dict[str, float]) -> Path:
         if m:
             label = split if split == "test" else f"held-out {cfg.holdout}"
             md.append(f"| {label} | {m['r2']:.3f} | {m['mae']:.3f} | {m['bias']:+.3f} |")
-    md += ["", "Paper: R^2 0.939, MAE 1.717 C offline; 0.927, 2.105 C on unseen ribs.", "",
+    tb = obs_m.get("thermal_bound") or {}
+    tb_line = []
+    if tb.get("train"):
+        ho = tb.get("holdout") or {}
+        tb_line = [f"- Thermal bound (the supervisor's second temperature cue, a grey-box heat model): fit MAE "
+                   f"{tb['train']['mae']:.2f} C, margin {tb['train']['margin_c']:.2f} C; on held-out {cfg.holdout} "
+                   f"MAE {_num(ho.get('mae'))} C, {_num(ho.get('coverage'))} of labels at or below the bound.", ""]
+    md += ["", "Paper: R^2 0.939, MAE 1.717 C offline; 0.927, 2.105 C on unseen ribs.", "", *tb_line,
            "![tracking](figures/observer_tracking.png)", "![scatter](figures/observer_scatter.png)", "",
            "## Policy (paper IV-B)", "",
            f"- States where min Q(b, pi(b)) > min Q(b, a_behaviour): {pol_m['q_improvement_fraction']:.1%} "
@@ -175,11 +182,13 @@ def write_report(cfg: DemoConfig, out: Path, timings: dict[str, float]) -> Path:
             md.append(f"| {k} | {_num(v['learned'])} | {_num(v['constant'])} | {_num(v['p'])} | {v['n']} |")
     md += [""] + [f"![{p.name}](figures/{p.name})" for p in sorted(figs.glob("traces_*line*.png"))]
     md += ["", "## Skull (paper V-B)", "", "| policy | specimen | completed | dura breach | max F [N] | "
-           "max dT [C] | max dT_hat [C] | duration [s] | interventions |", "|---|---|---|---|---|---|---|---|---|"]
+           "max dT [C] | max dT_hat [C] | max bound [C] | cooling dwell [s] | duration [s] | interventions |",
+           "|---|---|---|---|---|---|---|---|---|---|---|"]
     for s in summaries:
         if s["protocol"] == "spiral":
             md.append(f"| {s['policy']} | {s['specimen']} | {s['completed']} | {s['dura_breach']} | "
                       f"{_num(s['max_force'])} | {_num(s['max_dT'])} | {_num(s.get('max_dT_hat'))} | "
+                      f"{_num(s.get('max_dT_bound'))} | {s.get('cooling_dwell_s', 0.0):.1f} | "
                       f"{s['duration_s']:.1f} | {len(s.get('interventions', []))} |")
     md += [""] + [f"![{p.name}](figures/{p.name})" for p in sorted(figs.glob("*spiral*.png"))]
     md += ["", "## Configuration", "", "```json", json.dumps({k: str(v) if isinstance(v, Path) else v

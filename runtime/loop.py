@@ -134,6 +134,8 @@ class ClosedLoop:
 
     def _replan(self, t_ns: int, a_p: float) -> None:
         s = self.servo
+        if s.finished or self.finishing or self.retracting:
+            return  # the path is done: a late pitch command must not start it again
         p = self._bone(s.p_ref_mm)
         if isinstance(self.planner, SpiralPlanner):
             new = self.planner.replan(p, a_p, self._cutting(), self.phi_hint)

@@ -18,7 +18,7 @@ def test_tiny_demo_runs_every_stage_and_writes_the_report(tmp_path):
     assert [ln.split("]")[0] for ln in lines if ln.startswith("[")] == ["[1/6", "[2/6", "[3/6", "[4/6", "[5/6"]
     for heading in ("## Data", "## Temperature observer", "## Policy", "## Closed loop on unseen ribs"):
         assert heading in text
-    assert "held-out rib-02" in text and "| max_force |" in text
+    assert "held-out rib-02" in text and "| max_force |" in text and "Thermal bound" in text
     for img in [ln[ln.index("(") + 1:-1] for ln in text.splitlines() if ln.startswith("![")]:
         assert (report.parent / img).is_file(), img
     html = report.with_suffix(".html").read_text()

@@ -200,3 +200,33 @@ def test_thermal_bound_cools_a_cut_the_observer_underestimates(bundles_dir, bund
     assert dwell and dwell[0]["action"] == "hold" and dwell[0]["source"] == "thermal bound"
     assert on["cooling_dwell_s"] > 0.5 and on["duration_s"] > off["duration_s"]
     assert on["max_dT"] < off["max_dT"] - 1.0  # the dwells kept the true rise lower
+
+
+def test_a_pitch_command_after_the_path_is_done_never_restarts_it(bundles_dir, bundles, tmp_path):
+    from acq.clock import VirtualClock
+    from acq.devices.twin import TwinRig
+    from acq.writer import McapSessionWriter
+    from runtime.belief import DecisionLoop
+    from runtime.kinematics import IiwaKinematics
+    from runtime.loop import ClosedLoop
+
+    cfg = cfg_for(bundles_dir, tmp_path)
+    rig, clock = TwinRig("rib-02", seed=0, protocol="closed_loop"), VirtualClock()
+    with McapSessionWriter(tmp_path / "raw.mcap") as writer:
+        for dev in rig.devices:
+            dev.connect()
+            dev.start(clock)
+        decision = DecisionLoop(bundles.spec, bundles.observer, bundles.policy, constant=True)
+        loop = ClosedLoop(cfg, rig, clock, writer, decision, IiwaKinematics(), bundles.policy.constant_action,
+                          "constant")
+        loop.start()
+        loop._replan(clock.now_ns(), loop.a_p + 0.3)  # before the cut: a new approach at the new depth
+        assert loop.a_p == pytest.approx(bundles.policy.constant_action[2] + 0.3)
+        s = loop.servo
+        s.i_next = len(s.wp)  # the whole path is done, the final retract not yet begun
+        done = s.wp
+        loop._replan(clock.now_ns(), loop.a_p - 0.3)
+        assert loop.servo.wp is done and loop.servo.finished
+        for dev in rig.devices:
+            dev.stop()
+            dev.close()
