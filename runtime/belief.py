@@ -15,8 +15,6 @@ import numpy as np
 
 from features import FeatureSpec, StreamingExtractor
 
-V_REF_FEED = 3.0  # [mm/s] feed assumed by the thermal bound when the caller gives none
-
 
 @dataclass
 class Decision:
@@ -73,7 +71,7 @@ class DecisionLoop:
         """Feature windows completed since the start of the trial."""
         return self._rows
 
-    def feed(self, force_n: np.ndarray, audio_pa: np.ndarray, n_rpm: float, v_f_mm_s: float = V_REF_FEED) -> int:
+    def feed(self, force_n: np.ndarray, audio_pa: np.ndarray, n_rpm: float, v_f_mm_s: float) -> int:
         """Append DAQ samples (force (n, 6) [N, N m], audio (n,) [Pa]) at spindle speed ``n_rpm`` and
         commanded feed ``v_f_mm_s``; returns the number of feature windows completed."""
         out = self.extractor.push(force_n, audio_pa, n_rpm=n_rpm)

@@ -50,6 +50,7 @@ class SafetySupervisor:
         self._servo_fault: str | None = None
         self.retract_cause: str | None = None
         self._thermal_since: int | None = None  # onset of the current cooling dwell
+        self._dwell_done_s = 0.0  # total of the dwells that have ended
 
     # ---- inputs from the loops --------------------------------------------------------------
     def decision_fault(self, reason: str | None) -> None:
@@ -148,14 +149,20 @@ class SafetySupervisor:
                 self._event(s.t_ns, "temperature_dwell", "hold", f"{source} {temp:.1f} C above the policy "
                             f"threshold {c.dT_max_c:.1f} C: feed held to cool", value=temp, source=source)
         elif temp < c.dT_max_c - c.thermal_hysteresis_c:
-            self._event(s.t_ns, "temperature_dwell", "resume", f"{source} {temp:.1f} C: cooled",
-                        held_s=(s.t_ns - self._thermal_since) / 1e9)
+            held_s = (s.t_ns - self._thermal_since) / 1e9
+            self._event(s.t_ns, "temperature_dwell", "resume", f"{source} {temp:.1f} C: cooled", held_s=held_s)
+            self._dwell_done_s += held_s
             self._thermal_since = None
         elif (s.t_ns - self._thermal_since) / 1e9 > c.thermal_hold_max_s:
             return self.trip(s.t_ns, "temperature", f"{source} {temp:.1f} C still above "
                              f"{c.dT_max_c - c.thermal_hysteresis_c:.1f} C after a {c.thermal_hold_max_s:g} s "
                              "cooling dwell", value=temp, source=source)
         return None
+
+    def cooling_dwell_s(self, t_ns: int) -> float:
+        """Time [s] the feed has been held to cool, up to ``t_ns`` (a dwell still open counts so far)."""
+        open_s = 0.0 if self._thermal_since is None else max(0.0, (t_ns - self._thermal_since) / 1e9)
+        return self._dwell_done_s + open_s
 
     def interventions(self) -> list[dict]:
         """Every event as ``{t_ns, cause, action, reason, ...}`` for the summary."""

@@ -150,8 +150,7 @@ def run_trial(cfg: TrialConfig, bundles: Bundles, repeat: int, constant: bool, r
                "repeat": repeat, "completed": rec.completed, "end_reason": rec.end_reason, "dura_breach": dura,
                **metrics, "duration_s": (rec.t_end_ns - t0) / 1e9,
                "interventions": [d for d in loop.safety.interventions()],
-               "cooling_dwell_s": sum(d.get("held_s", 0.0) for d in loop.safety.interventions()
-                                      if d["cause"] == "temperature_dwell"),
+               "cooling_dwell_s": loop.safety.cooling_dwell_s(rec.t_end_ns),
                "session": sid}
     (folder / SUMMARY).write_text(json.dumps(summary, indent=2))
     return summary

@@ -32,7 +32,9 @@ def test_cooling_dwell_holds_until_hysteresis_then_resumes():
     assert sup.update(status(3.1, dT_hat=25.0, bound=27.9)) == RUN
     hold, resume = [e for e in sup.interventions() if e["cause"] == "temperature_dwell"]
     assert hold["action"] == "hold" and resume["action"] == "resume"
-    assert resume["held_s"] == pytest.approx(2.0)
+    assert resume["held_s"] == pytest.approx(2.0) == sup.cooling_dwell_s(int(9 * S))
+    assert sup.update(status(4.0, dT_hat=31.0)) == HOLD  # a second dwell, still open, counts so far
+    assert sup.cooling_dwell_s(int(5.5 * S)) == pytest.approx(3.5)
 
 
 def test_dwell_that_does_not_cool_retracts():
