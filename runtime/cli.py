@@ -29,7 +29,10 @@ def main():
 
 
 @main.command()
-@click.option("--rig", default="twin", show_default=True, help="Rig to run on (twin).")
+@click.option("--rig", default="twin", show_default=True,
+              help="'twin', or a rig file whose devices are real backends (runs on the wall clock).")
+@click.option("--registration", type=click.Path(path_type=Path), default=None,
+              help="Specimen registration file (geometry in the robot frame); needed with a rig file.")
 @click.option("--specimen", default="rib-02", show_default=True)
 @click.option("--policy", "policy_path", type=click.Path(path_type=Path), default=Path("models/policy"), show_default=True)
 @click.option("--observer", "observer_path", type=click.Path(path_type=Path), default=Path("models/observer"),
@@ -45,7 +48,7 @@ def main():
 @click.option("--max-duration", type=float, default=None, help="Time limit per trial [s].")
 @click.option("--realtime", is_flag=True, help="Run on the wall clock instead of the virtual clock.")
 @click.option("--overwrite", is_flag=True, help="Replace existing trial folders.")
-def run(rig, specimen, policy_path, observer_path, trials, out, constant, protocol, seed, servo_hz, decision_hz,
+def run(rig, registration, specimen, policy_path, observer_path, trials, out, constant, protocol, seed, servo_hz, decision_hz,
         max_duration, realtime, overwrite):
     """Run closed-loop trials; each is a session folder with summary.json.
 
@@ -56,6 +59,7 @@ def run(rig, specimen, policy_path, observer_path, trials, out, constant, protoc
       runtime run --specimen rib-02 --policy models/policy --observer models/observer --trials 3 \\
           --out data/trials --constant
       runtime run --specimen skull-a --protocol spiral --trials 1 --out data/trials
+      runtime run --rig data/rigs/paper.toml --registration rib-07.toml --specimen rib-07 --trials 1
     """
     from .trial import RuntimeDataError, RuntimeUsageError
     from .trial import run as run_trials
@@ -64,7 +68,7 @@ def run(rig, specimen, policy_path, observer_path, trials, out, constant, protoc
         cfg = TrialConfig(policy=policy_path, observer=observer_path, out=out, specimen=specimen, rig=rig,
                           trials=trials, constant=constant, protocol=protocol, seed=seed, decision_hz=decision_hz,
                           servo=ServoConfig(rate_hz=servo_hz), max_duration_s=max_duration, realtime=realtime,
-                          overwrite=overwrite)
+                          overwrite=overwrite, registration=registration)
     except ValueError as exc:
         raise _Fail(str(exc), 2) from None
     for p, name in ((policy_path, "--policy"), (observer_path, "--observer")):

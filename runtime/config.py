@@ -97,7 +97,11 @@ class SafetyConfig:
 @dataclass(frozen=True)
 class TrialConfig:
     """One ``runtime run``: ``trials`` repeats on one specimen of the learned policy or, with
-    ``constant``, of the bundle's constant baseline."""
+    ``constant``, of the bundle's constant baseline.
+
+    ``rig`` is ``"twin"`` or the path of a rig file (every device a real backend; the loop then runs on
+    the wall clock); ``registration`` is the specimen registration file (needed with a rig file; on the
+    twin the plant's geometry is used when it is None)."""
 
     policy: Path
     observer: Path
@@ -116,6 +120,7 @@ class TrialConfig:
     overwrite: bool = False
     initial_action: tuple[float, float, float] | None = None
     depth_deadband_mm: float = 0.1
+    registration: Path | None = None
 
     def __post_init__(self):
         if self.protocol not in ("line", "spiral"):
@@ -129,6 +134,6 @@ class TrialConfig:
 
     def to_dict(self) -> dict:
         d = asdict(self)
-        for k in ("policy", "observer", "out"):
-            d[k] = str(d[k])
+        for k in ("policy", "observer", "out", "registration"):
+            d[k] = None if d[k] is None else str(d[k])
         return d

@@ -2,9 +2,9 @@
 
 Both loops are scheduled on the session clock (``VirtualClock`` on the twin: deterministic and faster
 than real time; ``WallClock`` on real devices): each tick sleeps until its due time, polls the rig,
-drains every device into the session writer and the loop's buffers, then runs. Uses of the twin plant
-(``rig.plant``, twin only): the geometry for the planner (``geo.width_mm``, ``geo.contours``,
-``geo.spec.curvature_radius_mm``) and the bone frame (``bone_to_world``); truth only for evaluation.
+drains every device into the session writer and the loop's buffers, then runs. The planners take the
+specimen's geometry from a :class:`~runtime.registration.SpecimenRegistration` (on the twin, sampled from
+the plant; on a real rig, the lab's registration file); the twin's truth is used for evaluation only.
 """
 
 from __future__ import annotations
@@ -14,10 +14,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from acq.devices.base import DeviceError
+
 from .belief import Decision, DecisionLoop
 from .config import TrialConfig
 from .kinematics import IiwaKinematics, quat_to_rot
 from .planner import APPROACH, CUT, RETRACT, LinePlanner, SpiralPlanner, Waypoints, straight
+from .registration import SpecimenRegistration
 from .safety import HOLD, SafetySupervisor, SensorStatus
 from .safety import RETRACT as MODE_RETRACT
 from .servo import VelocityServo
@@ -40,7 +43,8 @@ class ClosedLoop:
     """Runs one trial on ``rig`` with ``decision`` (a :class:`DecisionLoop`), writing into ``writer``."""
 
     def __init__(self, cfg: TrialConfig, rig, clock, writer, decision: DecisionLoop, kin: IiwaKinematics,
-                 initial_action: tuple[float, float, float], source: str) -> None:
+                 initial_action: tuple[float, float, float], source: str,
+                 registration: SpecimenRegistration) -> None:
         self.cfg, self.rig, self.clock, self.writer, self.decision, self.kin = cfg, rig, clock, writer, decision, kin
         self.source = source
         self.v_f, self.n, self.a_p = initial_action
@@ -48,17 +52,16 @@ class ClosedLoop:
         self.t0 = clock.now_ns()
         self.safety = SafetySupervisor(cfg.safety, self.t0)
         self.rec = LoopRecord()
-        plant = rig.plant
-        self.origin_mm = plant.bone_to_world(np.zeros(3)) * 1e3
-        geo = plant.geo
+        self.registration = registration
+        self.origin_mm = np.asarray(registration.origin_mm, dtype=float)
         if cfg.protocol == "line":
-            if geo.kind != "rib":
+            if registration.kind != "rib":
                 raise ValueError(f"protocol 'line' needs a rib specimen, got {cfg.specimen!r}")
-            self.planner = LinePlanner(geo.width_mm, self.origin_mm)
+            self.planner = LinePlanner(registration.width_mm, self.origin_mm)
         else:
-            if geo.kind != "skull":
+            if registration.kind != "skull":
                 raise ValueError(f"protocol 'spiral' needs a skull specimen, got {cfg.specimen!r}")
-            self.planner = SpiralPlanner(geo.contours, self.origin_mm, geo.spec.curvature_radius_mm,
+            self.planner = SpiralPlanner(registration.contours, self.origin_mm, registration.curvature_radius_mm,
                                          min_clearance_mm=cfg.safety.min_clearance_mm)
         daq = rig.daq
         self._force_idx = [i for i, c in enumerate(daq.channels) if c.name != "p"]
@@ -74,13 +77,26 @@ class ClosedLoop:
         self.phi_hint = 0.0
         self.retracting = False
         self.finishing = False
+        self.lost: dict[str, str] = {}  # device family -> the error that stopped it
 
     # ---- device I/O -------------------------------------------------------------------------
+    def _read(self, dev) -> list:
+        """``dev.read()``; a device that fails delivers nothing from then on, so its watchdog trips (hold,
+        then retract) and the trial ends in a safe state with the device's message in the events."""
+        if dev.family in self.lost:
+            return []
+        try:
+            return dev.read()
+        except DeviceError as exc:
+            self.lost[dev.family] = str(exc)
+            self.writer.add_event(self.clock.now_ns(), "error", {"device": dev.family, "message": str(exc)}, "error")
+            return []
+
     def drain(self, t_ns: int) -> None:
         """Move everything the devices produced into the writer and the loop's buffers."""
         rig, w = self.rig, self.writer
         daq = rig.daq
-        for blk in daq.read():
+        for blk in self._read(daq):
             t_first = daq.t_first_ns + round(blk.first_index * 1e9 / daq.fs_hz)
             w.add_force(t_first, blk.first_index, daq.fs_hz, [daq.channels[i] for i in self._force_idx],
                         blk.codes[:, self._force_idx])
@@ -101,16 +117,16 @@ class ClosedLoop:
             if self.decision.feed(phys[:, self._force_idx], phys[:, self._audio_idx], n_rpm, self.v_f):
                 self.f_rms = self.decision._last["f_rms"]
                 self.rec.window_f_rms.append(self.f_rms)
-        for fr in rig.camera.read():
+        for fr in self._read(rig.camera):
             w.add_ir(fr)
             self.last["camera"] = fr.t_ns
-        for rb in rig.robot.read():
+        for rb in self._read(rig.robot):
             w.add_robot(rb)
             if len(rb.t_ns):
                 self.last["robot"] = int(rb.t_ns[-1])
                 self.p_meas_m = np.asarray(rb.tcp_pos[-1], dtype=float)
                 self.rec.tip_bone_mm.append(rb.tcp_pos * 1e3 - self.origin_mm)
-        for sb in rig.spindle.read():
+        for sb in self._read(rig.spindle):
             w.add_spindle(sb)
             if len(sb.t_ns):
                 self.n_meas = float(sb.n_meas[-1])

@@ -15,15 +15,17 @@ from pathlib import Path
 import numpy as np
 
 from acq.clock import VirtualClock, WallClock
+from acq.devices.base import DeviceError
 from acq.recorder import MCAP_NAME, finalise_session
 from acq.writer import McapSessionWriter
 from features import FeatureSpec
-from schemas import SOFTWARE_VERSION, Manifest
+from schemas import SOFTWARE_VERSION, Manifest, SessionFormatError
 
 from .belief import DecisionLoop
 from .config import TrialConfig
 from .kinematics import IiwaKinematics
 from .loop import ClosedLoop
+from .registration import RegistrationError, SpecimenRegistration, load_registration
 from .summary import trial_metrics
 
 SUMMARY = "summary.json"
@@ -64,24 +66,71 @@ def load_bundles(cfg: TrialConfig, spec: FeatureSpec | None = None) -> Bundles:
 
 
 def make_rig(cfg: TrialConfig, seed: int):
-    if cfg.rig != "twin":
-        raise RuntimeUsageError(f"unknown rig {cfg.rig!r} (available: twin)")
-    from acq.devices.twin import TwinRig
+    """``--rig twin``: the closed-loop twin; otherwise a rig file whose four devices are real backends."""
+    if cfg.rig == "twin":
+        from acq.devices.twin import TwinRig
+
+        try:
+            return TwinRig(cfg.specimen, seed=seed, protocol="closed_loop")
+        except ValueError as exc:
+            raise RuntimeUsageError(str(exc)) from None
+    from acq.real_rig import RigFromFile
+    from acq.rigfile import RigFileError, load_rig_file
+
+    if not Path(cfg.rig).is_file():
+        raise RuntimeUsageError(f"--rig: {cfg.rig!r} is neither 'twin' nor a rig file")
+    try:
+        rf = load_rig_file(cfg.rig)
+    except RigFileError as exc:
+        raise RuntimeUsageError(str(exc)) from None
+    twins = [f for f in ("daq", "camera", "spindle", "robot") if rf.backend(f) == "twin"]
+    if twins:
+        raise RuntimeUsageError(f"{cfg.rig}: {twins[0]}.backend: a closed loop through a rig file needs a real "
+                                "backend for every device (use --rig twin for the twin)")
+    try:
+        return RigFromFile(rf)
+    except (DeviceError, ValueError) as exc:
+        raise RuntimeDataError(str(exc)) from None
+
+
+def registration_for(cfg: TrialConfig, rig) -> SpecimenRegistration:
+    """The specimen's geometry in the robot frame: ``--registration FILE``, else the twin plant's."""
+    if cfg.registration is not None:
+        try:
+            reg = load_registration(cfg.registration)
+        except RegistrationError as exc:
+            raise RuntimeUsageError(str(exc)) from None
+    elif getattr(rig, "plant", None) is not None:
+        reg = SpecimenRegistration.from_twin(rig.plant, cfg.specimen)
+    else:
+        raise RuntimeUsageError("--registration FILE is needed with a rig file: the planner needs the "
+                                "specimen's geometry in the robot frame (see docs/runtime.md)")
+    want = "rib" if cfg.protocol == "line" else "skull"
+    if reg.kind != want:
+        raise RuntimeUsageError(f"protocol {cfg.protocol!r} needs a {want} registration, got a {reg.kind} "
+                                f"({reg.specimen})")
+    return reg
+
+
+def default_duration_s(reg: SpecimenRegistration, v_f: float) -> float:
+    """Time limit [s]: four times the nominal path time at the feed ``v_f`` (at least 30 s)."""
+    return max(30.0, 4.0 * reg.nominal_path_mm() / max(v_f, 0.5))
+
+
+def ir_label_max_dT(folder: Path, spec: FeatureSpec, dT_max_c: float, hop_s: float) -> tuple[float | None, float | None]:
+    """Largest valid IR temperature-rise label of a recorded trial and the time above ``dT_max_c``
+    (the labels ``features build`` would give it), or (None, None) where no label is valid."""
+    from features.build import session_rows
 
     try:
-        return TwinRig(cfg.specimen, seed=seed, protocol="closed_loop")
-    except ValueError as exc:
-        raise RuntimeUsageError(str(exc)) from None
-
-
-def default_duration_s(rig, cfg: TrialConfig, v_f: float) -> float:
-    """Time limit [s]: four times the nominal path time at the feed ``v_f`` (at least 30 s)."""
-    geo = rig.plant.geo
-    if geo.kind == "rib":
-        path = geo.width_mm + 12.0
-    else:
-        path = 2 * np.pi * geo.spec.crani_radius_mm * (geo.spec.skull_thickness_mm * 1.4 / 0.5 + 1)
-    return max(30.0, 4.0 * path / max(v_f, 0.5))
+        rows, _ = session_rows(folder, spec)
+    except (SessionFormatError, ValueError, KeyError):  # no usable IR frames: no labels, the summary says None
+        return None, None
+    ok = rows.filter(rows["label_ok"])
+    if ok.height == 0:
+        return None, None
+    d = ok["dT_label"].to_numpy()
+    return float(d.max()), float(np.count_nonzero(d > dT_max_c) * hop_s)
 
 
 def run_trial(cfg: TrialConfig, bundles: Bundles, repeat: int, constant: bool, rig=None,
@@ -93,6 +142,7 @@ def run_trial(cfg: TrialConfig, bundles: Bundles, repeat: int, constant: bool, r
     seed = cfg.seed + repeat
     policy_name = "constant" if constant else "learned"
     rig = rig or make_rig(cfg, seed)
+    reg = registration_for(cfg, rig)
     sid = f"{cfg.specimen}_{cfg.protocol}_{policy_name}_r{repeat}_s{seed}"
     folder = Path(cfg.out) / sid
     if folder.exists():
@@ -100,14 +150,14 @@ def run_trial(cfg: TrialConfig, bundles: Bundles, repeat: int, constant: bool, r
             raise RuntimeUsageError(f"trial folder {folder} exists (use --overwrite to replace it)")
         shutil.rmtree(folder)
     folder.mkdir(parents=True)
-    clock = WallClock() if cfg.realtime else VirtualClock()
+    clock = WallClock() if cfg.realtime or rig.needs_wall_clock else VirtualClock()
     pol = bundles.policy
     decision = DecisionLoop(bundles.spec, bundles.observer, pol, constant=constant)
     if wrap is not None:
         wrap(rig, decision)
     init = tuple(cfg.initial_action or pol.constant_action)
     t0 = clock.now_ns()
-    duration = cfg.max_duration_s or default_duration_s(rig, cfg, init[0])
+    duration = cfg.max_duration_s or default_duration_s(reg, init[0])
     manifest = Manifest(
         session_id=sid, specimen={"id": cfg.specimen, "kind": cfg.specimen.split("-")[0]}, rig=rig.describe(),
         devices={d.family: d.describe() for d in rig.devices if d.family != "truth"},
@@ -118,13 +168,26 @@ def run_trial(cfg: TrialConfig, bundles: Bundles, repeat: int, constant: bool, r
     manifest.save(folder)
     writer = McapSessionWriter(folder / MCAP_NAME)
     writer.start()
-    for dev in rig.devices:
-        dev.connect()
-        dev.start(clock)
+    started = []
+    try:
+        for dev in rig.devices:
+            dev.connect()
+            started.append(dev)
+            dev.start(clock)
+    except DeviceError as exc:  # nothing moved yet: close what opened, keep the session as incomplete
+        for dev in started:
+            dev.stop()
+            dev.close()
+        writer.add_event(clock.now_ns(), "error", {"message": str(exc)}, "error")
+        writer.finish()
+        manifest.notes.append(f"device failed at start: {exc}")
+        manifest.status, manifest.stop_ns = "incomplete", clock.now_ns()
+        manifest.save(folder)
+        raise RuntimeDataError(str(exc)) from None
     manifest.devices["daq"]["t_first_ns"] = rig.daq.t_first_ns
     manifest.save(folder)
     writer.add_event(t0, "start", {"session_id": sid, "policy": policy_name})
-    loop = ClosedLoop(cfg, rig, clock, writer, decision, IiwaKinematics(), init, policy_name)
+    loop = ClosedLoop(cfg, rig, clock, writer, decision, IiwaKinematics(), init, policy_name, reg)
     try:
         rec = loop.run(duration)
     finally:
@@ -141,10 +204,15 @@ def run_trial(cfg: TrialConfig, bundles: Bundles, repeat: int, constant: bool, r
     dT_dt = rig.plant.dt if dT is not None else bundles.spec.hop_s
     metrics = trial_metrics(rec.decisions, np.array(rec.window_f_rms), bundles.spec.hop_s, dT, dT_dt,
                             pol.config, 1.0 / cfg.decision_hz)
+    if dT is None:  # no truth (a real rig): the IR labels of the recorded session
+        metrics["max_dT"], metrics["time_over_dT_s"] = ir_label_max_dT(
+            folder, bundles.spec, float(pol.config.get("dT_max_c", 30.0)), bundles.spec.hop_s)
     dura = False
-    if rig.plant.geo.kind == "skull" and rec.tip_bone_mm:
+    if reg.kind == "skull" and rec.tip_bone_mm:
+        # the twin's own contours where there is a twin (truth); else the registered ones
+        contours = rig.plant.geo.contours if getattr(rig, "plant", None) is not None else reg.contours
         tip = np.vstack(rec.tip_bone_mm)
-        _, _, _, z_i = rig.plant.geo.contours(np.arctan2(tip[:, 1], tip[:, 0]))
+        _, _, _, z_i = contours(np.arctan2(tip[:, 1], tip[:, 0]))
         dura = bool(np.any(tip[:, 2] < z_i - cfg.safety.dura_margin_mm))
     summary = {"policy": policy_name, "specimen": cfg.specimen, "protocol": cfg.protocol, "seed": seed,
                "repeat": repeat, "completed": rec.completed, "end_reason": rec.end_reason, "dura_breach": dura,

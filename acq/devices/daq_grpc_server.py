@@ -267,6 +267,8 @@ class TwinDaqServicer(pb_grpc.NiDAQmxServicer):
         now = srv.clock.now_ns()
         if task.t_origin_ns is None:
             task.t_origin_ns = now
+            if hasattr(task.source, "bind"):  # a source driven by a live plant aligns its sample 0
+                task.source.bind(task.t_origin_ns)
         task.idx_start = int(math.ceil((now - task.t_origin_ns) * task.fs_hz / 1e9))
         task.read_pos, task.running, task.overflowed = task.idx_start, True, False
         return pb.StartTaskResponse(status=0)
@@ -320,16 +322,18 @@ class TwinDaqServer:
     ----------
     port : int
         TCP port; 0 lets the OS choose (see ``.port`` after ``start()``).
-    source : {"twin", "sine"}
-        ``"twin"``: the twin plant cutting a line; ``"sine"``: ``SineSource`` (timestamp checks).
+    source : {"twin", "sine"} or callable
+        ``"twin"``: the twin plant cutting a line; ``"sine"``: ``SineSource`` (timestamp checks); or a
+        factory ``fs_hz -> source`` (``source.volts(first, n, ai)``, and ``source.bind(t_origin_ns)``
+        if it has one, called when the task first starts).
     lifetime_s : float or None
         Stop by itself after this many seconds (tests and benches never leave a server behind).
     """
 
     def __init__(self, port: int = 0, *, host: str = "127.0.0.1", source: str = "twin", specimen: str = "rib-01",
                  seed: int = 0, lifetime_s: float | None = None, max_workers: int = 8):
-        if source not in ("twin", "sine"):
-            raise ValueError(f"source must be 'twin' or 'sine', got {source!r}")
+        if not callable(source) and source not in ("twin", "sine"):
+            raise ValueError(f"source must be 'twin', 'sine' or a factory, got {source!r}")
         if lifetime_s is not None and not lifetime_s > 0:
             raise ValueError(f"lifetime_s must be positive, got {lifetime_s}")
         self.host, self.requested_port, self.source = host, int(port), source
@@ -355,6 +359,8 @@ class TwinDaqServer:
         return f"{self.host}:{self.port}"
 
     def make_source(self, fs_hz: float):
+        if callable(self.source):
+            return self.source(fs_hz)
         if self.source == "sine":
             return SineSource(fs_hz)
         return TwinPlantSource(fs_hz, specimen=self.specimen, seed=self.seed)

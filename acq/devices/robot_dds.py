@@ -180,9 +180,12 @@ class DdsRobot(RobotState):
                               f"{self.connect_timeout_s:g} s")
 
     def start(self, clock: Clock) -> None:
+        mono = time.monotonic_ns()
         super().start(clock)
         with self._lock:
             self._rx.clear()  # states before the session started are not part of it
+            if self._t_last is not None:  # re-base the last arrival from the monotonic clock to the session's
+                self._t_last = clock.now_ns() - (mono - self._t_last)
 
     def close(self) -> None:
         self._stop.set()

@@ -209,6 +209,7 @@ def test_a_pitch_command_after_the_path_is_done_never_restarts_it(bundles_dir, b
     from runtime.belief import DecisionLoop
     from runtime.kinematics import IiwaKinematics
     from runtime.loop import ClosedLoop
+    from runtime.registration import SpecimenRegistration
 
     cfg = cfg_for(bundles_dir, tmp_path)
     rig, clock = TwinRig("rib-02", seed=0, protocol="closed_loop"), VirtualClock()
@@ -218,7 +219,7 @@ def test_a_pitch_command_after_the_path_is_done_never_restarts_it(bundles_dir, b
             dev.start(clock)
         decision = DecisionLoop(bundles.spec, bundles.observer, bundles.policy, constant=True)
         loop = ClosedLoop(cfg, rig, clock, writer, decision, IiwaKinematics(), bundles.policy.constant_action,
-                          "constant")
+                          "constant", SpecimenRegistration.from_twin(rig.plant))
         loop.start()
         loop._replan(clock.now_ns(), loop.a_p + 0.3)  # before the cut: a new approach at the new depth
         assert loop.a_p == pytest.approx(bundles.policy.constant_action[2] + 0.3)

@@ -1,0 +1,111 @@
+"""`runtime run --rig FILE --registration FILE`: the closed loop through the four real device protocols.
+
+The twin is served behind NI-DAQmx gRPC, ADS, DDS and an image sequence (``ServedTwin``), so the trial
+runs the genuine client libraries (nidaqmx, pyads, cyclonedds, cv2) against one coherent plant.
+"""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from runtime.registration import RegistrationError, SpecimenRegistration, load_registration
+
+# the ADS test server listens on the fixed port 48898: share the ADS tests' worker
+pytestmark = pytest.mark.xdist_group("ads")
+
+DOMAIN = 181  # this file's DDS domain; all traffic on 127.0.0.1
+RIGS = Path(__file__).parents[2] / "data" / "rigs"
+
+
+def _plant(specimen):
+    from acq.devices.twin import TwinRig
+
+    return TwinRig(specimen, protocol="closed_loop").plant
+
+
+@pytest.mark.parametrize("specimen", ["rib-04", "skull-b"])
+def test_registration_round_trips_through_its_file_and_matches_the_twin(tmp_path, specimen):
+    plant = _plant(specimen)
+    reg = SpecimenRegistration.from_twin(plant)
+    path = reg.save(tmp_path / "reg.toml")
+    back = load_registration(path)
+    assert back.kind == reg.kind and back.origin_mm == reg.origin_mm
+    np.testing.assert_allclose(np.array(back.origin_mm) * 1e-3, plant.bone_to_world(np.zeros(3)), atol=1e-12)
+    if reg.kind == "rib":
+        assert back.width_mm == plant.geo.width_mm
+    else:
+        np.testing.assert_array_equal(back.contour_samples, reg.contour_samples)
+        phi = np.random.default_rng(0).uniform(-7, 7, 500)  # any phase, also off the samples and wrapped
+        for got, want in zip(back.contours(phi), plant.geo.contours(phi)):
+            np.testing.assert_allclose(got, want, atol=2e-4)  # periodic linear interpolation of 0.25 deg samples
+    with pytest.raises(FileExistsError):
+        reg.save(path)
+
+
+@pytest.mark.parametrize("edit, needle", [
+    (lambda t: t.replace('kind = "rib"', 'kind = "femur"'), "kind: must be 'rib' or 'skull'"),
+    (lambda t: t.replace("width_mm", "widht_mm"), "widht_mm: unknown key"),
+    (lambda t: "\n".join(ln for ln in t.splitlines() if not ln.startswith("origin_mm")), "origin_mm: missing"),
+    (lambda t: t.replace("width_mm = ", "width_mm = -"), "width_mm: a rib needs a width"),
+    (lambda t: t + "[contours\n", "not valid TOML"),
+])
+def test_a_bad_registration_is_one_line_naming_the_key(tmp_path, edit, needle):
+    path = tmp_path / "reg.toml"
+    path.write_text(edit(SpecimenRegistration.from_twin(_plant("rib-04")).to_toml()))
+    with pytest.raises(RegistrationError, match="reg.toml") as err:
+        load_registration(path)
+    assert needle in str(err.value) and "\n" not in str(err.value)
+
+
+def test_a_skull_whose_inner_contour_crosses_the_outer_is_refused():
+    reg = SpecimenRegistration.from_twin(_plant("skull-a"))
+    s = reg.contour_samples.copy()
+    s[4, 100] = s[2, 100] + 0.1
+    with pytest.raises(RegistrationError, match="z_inner_mm: the inner contour must lie below"):
+        SpecimenRegistration("x", "skull", reg.origin_mm, contour_samples=s)
+
+
+def test_a_rig_file_needs_a_registration_and_real_backends(bundles_dir, tmp_path):
+    from runtime.cli import main
+
+    obs, pol = bundles_dir
+    base = ["run", "--policy", str(pol), "--observer", str(obs), "--out", str(tmp_path / "t"), "--trials", "1",
+            "--specimen", "rib-04"]
+    res = CliRunner().invoke(main, base + ["--rig", str(RIGS / "paper.toml")])
+    assert res.exit_code == 2 and "--registration FILE is needed" in res.output
+    res = CliRunner().invoke(main, base + ["--rig", str(RIGS / "twin.toml")])
+    assert res.exit_code == 2 and "daq.backend: a closed loop through a rig file needs a real backend" in res.output
+    res = CliRunner().invoke(main, base + ["--rig", str(tmp_path / "none.toml")])
+    assert res.exit_code == 2 and "neither 'twin' nor a rig file" in res.output
+
+
+def test_closed_loop_through_nidaqmx_ads_dds_and_opencv(bundles_dir, tmp_path):
+    """One learned rib trial on the wall clock with every device behind its real protocol: the cut is
+    completed, the session is valid and records the real backends, and max_dT comes from IR labels."""
+    from acq.cli import main as acq_cli
+    from acq.devices.served_twin import ServedTwin
+    from runtime.cli import main
+
+    obs, pol = bundles_dir
+    SpecimenRegistration.from_twin(_plant("rib-04")).save(tmp_path / "reg.toml")
+    with ServedTwin("rib-04", tmp_path / "frames", dds_domain=DOMAIN, lifetime_s=120) as served:
+        (tmp_path / "rig.toml").write_text(served.rig_file_text())
+        res = CliRunner().invoke(main, ["run", "--rig", str(tmp_path / "rig.toml"), "--registration",
+                                        str(tmp_path / "reg.toml"), "--specimen", "rib-04", "--policy", str(pol),
+                                        "--observer", str(obs), "--out", str(tmp_path / "trials"), "--trials", "1"])
+        commands, layers, true_max = served.commands, set(served.truth_layers), served.max_true_dT()
+    assert res.exit_code == 0, res.output
+    folder = tmp_path / "trials" / "rib-04_line_learned_r0_s0"
+    s = json.loads((folder / "summary.json").read_text())
+    assert s["completed"] and s["end_reason"] == "completed" and not s["interventions"]
+    assert 5.0 < s["max_force"] < 60.0
+    assert s["max_dT"] is not None and 1.0 < s["max_dT"] <= true_max + 1.0  # IR labels: the surface, not the tip
+    assert {"cortical", "cancellous"} <= layers and commands > 300  # the robot followed the servo across the rib
+    m = json.loads((folder / "session.json").read_text())
+    assert {k: v["backend"] for k, v in m["devices"].items()} == {
+        "daq": "nidaqmx", "thermal_camera": "opencv", "robot": "dds", "spindle": "ads"}
+    assert m["clock"]["kind"] == "wall"
+    assert CliRunner().invoke(acq_cli, ["check", str(folder)]).exit_code == 0
