@@ -117,5 +117,52 @@ def compare(trials_dir, as_json, figures):
             click.echo(f"figures in {fig_dir}")
 
 
+@main.command()
+@click.argument("specimen", required=False)
+@click.option("--out", type=click.Path(path_type=Path), default=None, help="Write the twin specimen's registration here.")
+@click.option("--check", "check_path", type=click.Path(path_type=Path), default=None,
+              help="Validate a registration file and print what the planner will use.")
+@click.option("--overwrite", is_flag=True, help="Replace an existing --out file.")
+def register(specimen, out, check_path, overwrite):
+    """Write a twin specimen's registration file, or check a lab's registration file.
+
+    A registration is the specimen's geometry in the robot base frame (rib width, or the skull's outer
+    and inner contours); `runtime run --rig FILE` needs one (format: docs/runtime.md).
+
+    \b
+    Examples:
+      runtime register rib-04 --out rib-04.registration.toml
+      runtime register --check rib-04.registration.toml
+    """
+    from .registration import RegistrationError, SpecimenRegistration, load_registration
+
+    if (check_path is None) == (specimen is None):
+        raise _Fail("give either SPECIMEN (with --out) or --check FILE", 2)
+    if check_path is not None:
+        try:
+            reg = load_registration(check_path)
+        except RegistrationError as exc:
+            raise _Fail(str(exc), 2) from None
+        shape = (f"width {reg.width_mm:g} mm" if reg.kind == "rib" else
+                 f"{reg.contour_samples.shape[1]} contour samples, clearance up to {reg.max_clearance_mm():.2f} mm")
+        click.echo(f"{check_path}: ok: {reg.kind} {reg.specimen}, origin {list(reg.origin_mm)} mm, {shape}, "
+                   f"nominal path {reg.nominal_path_mm():.0f} mm")
+        return
+    if out is None:
+        raise _Fail("--out FILE is needed to write a registration", 2)
+    from acq.devices.twin import TwinRig
+
+    try:
+        reg = SpecimenRegistration.from_twin(TwinRig(specimen, protocol="closed_loop").plant, specimen)
+        reg.save(out, overwrite=overwrite)
+    except ValueError as exc:
+        raise _Fail(str(exc), 2) from None
+    except FileExistsError:
+        raise _Fail(f"{out} exists (use --overwrite to replace it)", 2) from None
+    except OSError as exc:
+        raise _Fail(f"cannot write {out}: {exc}", 1) from None
+    click.echo(f"wrote {out} ({reg.kind} {specimen})")
+
+
 if __name__ == "__main__":
     sys.exit(main())

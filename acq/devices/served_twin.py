@@ -123,7 +123,17 @@ class ServedTwin:
         self.t0_ns = self.daq_server.clock.now_ns()
         self.rig.hub.start(self.t0_ns)
         self.plc = _CoupledPlc(accel_rpm_s=self.params.spindle_accel_rpm_s)
-        self.ads_server = AdsTestServer(self.plc.handler, ip_address="127.0.0.1", port=ADS_PORT, logging=False)
+        t_end = time.monotonic() + 2.0
+        while True:  # a server that just closed may hold the port for one more select() period
+            try:
+                self.ads_server = AdsTestServer(self.plc.handler, ip_address="127.0.0.1", port=ADS_PORT,
+                                                logging=False)
+                break
+            except OSError:
+                if time.monotonic() > t_end:
+                    self.stop()
+                    raise
+                time.sleep(0.05)
         self.ads_server.start()
         self.node = _Node(self.dds_domain, "127.0.0.1")
         from cyclonedds.core import Policy, Qos
@@ -134,6 +144,12 @@ class ServedTwin:
         self.cmd_reader = self.node.reader("/lbr/command/joint_position", COMMAND_TYPES["lbr_joint_position"])
         self._thread = threading.Thread(target=self._run, name="served twin", daemon=True)
         self._thread.start()
+        t_end = time.monotonic() + 5.0  # the camera's buffer fills before any client may start
+        while time.monotonic() < t_end:
+            with self.lock:
+                if len(self._frames) >= self.camera_buffer_frames:
+                    break
+            time.sleep(0.01)
         return self
 
     def stop(self) -> None:
@@ -141,11 +157,13 @@ class ServedTwin:
         if self._thread is not None:
             self._thread.join(2.0)
             self._thread = None
-        for srv in ("daq_server", "ads_server"):
-            s = getattr(self, srv, None)
-            if s is not None:
-                (s.stop if srv == "daq_server" else s.close)()
-                setattr(self, srv, None)
+        if getattr(self, "daq_server", None) is not None:
+            self.daq_server.stop()
+            self.daq_server = None
+        if getattr(self, "ads_server", None) is not None:
+            self.ads_server.close()
+            self.ads_server.join(2.0)  # its thread leaves select() and releases port 48898 for the next server
+            self.ads_server = None
 
     def __enter__(self) -> "ServedTwin":
         return self.start()

@@ -109,3 +109,54 @@ def test_closed_loop_through_nidaqmx_ads_dds_and_opencv(bundles_dir, tmp_path):
         "daq": "nidaqmx", "thermal_camera": "opencv", "robot": "dds", "spindle": "ads"}
     assert m["clock"]["kind"] == "wall"
     assert CliRunner().invoke(acq_cli, ["check", str(folder)]).exit_code == 0
+
+
+def test_the_register_command_writes_and_checks_a_registration(tmp_path):
+    from runtime.cli import main
+
+    path = tmp_path / "skull-a.toml"
+    res = CliRunner().invoke(main, ["register", "skull-a", "--out", str(path)])
+    assert res.exit_code == 0 and load_registration(path).kind == "skull"
+    res = CliRunner().invoke(main, ["register", "--check", str(path)])
+    assert res.exit_code == 0 and "ok: skull skull-a" in res.output and "1440 contour samples" in res.output
+    res = CliRunner().invoke(main, ["register", "skull-a", "--out", str(path)])
+    assert res.exit_code == 2 and "use --overwrite" in res.output
+    path.write_text(path.read_text().replace('kind = "skull"', 'kind = "rib"'))
+    res = CliRunner().invoke(main, ["register", "--check", str(path)])
+    assert res.exit_code == 2 and "width_mm: a rib needs a width" in res.output
+
+
+def test_a_daq_lost_mid_trial_retracts_with_the_cause_logged(bundles, bundles_dir, tmp_path):
+    """The DAQ server goes away 2 s into a wall-clock trial: the loop stops reading it, the stale-DAQ
+    watchdog holds and then retracts, and the session stays valid with the device's error in it."""
+    import threading
+    import time
+
+    from acq.devices.served_twin import ServedTwin
+    from runtime.config import TrialConfig
+    from runtime.trial import make_rig, run_trial
+    from schemas import open_session
+
+    obs, pol = bundles_dir
+    SpecimenRegistration.from_twin(_plant("rib-04")).save(tmp_path / "reg.toml")
+    with ServedTwin("rib-04", tmp_path / "frames", dds_domain=DOMAIN + 1, lifetime_s=60) as served:
+        (tmp_path / "rig.toml").write_text(served.rig_file_text())
+        cfg = TrialConfig(policy=pol, observer=obs, out=tmp_path / "trials", specimen="rib-04", trials=1,
+                          rig=str(tmp_path / "rig.toml"), registration=tmp_path / "reg.toml")
+
+        daq_server = served.daq_server
+
+        def unplug():  # after about 2 s of 20 ms reads
+            t_end = time.monotonic() + 30
+            while daq_server.calls["ReadAnalogF64"] < 100 and time.monotonic() < t_end:
+                time.sleep(0.02)
+            daq_server.stop()
+
+        threading.Thread(target=unplug, daemon=True).start()
+        s = run_trial(cfg, bundles, 0, constant=True, rig=make_rig(cfg, 0))
+    assert not s["completed"] and s["end_reason"] == "daq_stale", s["end_reason"]
+    acts = [(i["cause"], i["action"]) for i in s["interventions"]]
+    assert acts[-2:] == [("daq_stale", "hold"), ("daq_stale", "retract")], acts
+    sess = open_session(tmp_path / "trials" / s["session"])
+    errors = [json.loads(d) for k, d in zip(sess.events["kind"], sess.events["detail"]) if k == "error"]
+    assert any(e.get("device") == "daq" for e in errors)
