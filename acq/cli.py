@@ -234,10 +234,11 @@ def twin_report_cmd(out, seed):
     click.echo(str(out))
 
 
-from .cli_rig import rig_group, twin_daq_server_cmd  # noqa: E402  (real-rig commands)
+from .cli_rig import rig_group, twin_daq_server_cmd, twin_serve_cmd  # noqa: E402  (real-rig commands)
 
 main.add_command(rig_group)
 main.add_command(twin_daq_server_cmd)
+main.add_command(twin_serve_cmd)
 
 if __name__ == "__main__":
     main()

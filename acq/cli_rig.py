@@ -10,6 +10,7 @@ from __future__ import annotations
 import sys
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import click
 import numpy as np
@@ -149,3 +150,49 @@ def twin_daq_server_cmd(port: int, host: str, source: str, specimen: str, seed: 
     finally:
         srv.stop()
         time.sleep(0.05)
+
+
+@click.command("twin-serve")
+@click.option("--specimen", default="rib-04", show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--dir", "folder", type=click.Path(path_type=Path), required=True,
+              help="Empty folder for the rig file (rig.toml) and the camera's image sequence.")
+@click.option("--dds-domain", type=click.IntRange(0, 232), default=0, show_default=True)
+@click.option("--duration", "duration_s", type=float, default=600.0, show_default=True,
+              help="Stop after this many seconds.")
+def twin_serve_cmd(specimen: str, seed: int, folder: Path, dds_domain: int, duration_s: float):
+    """Serve one closed-loop twin behind all four real protocols and write the rig file for it.
+
+    The DAQ is an NI-DAQmx gRPC server, the spindle an ADS PLC (port 48898), the robot DDS joint
+    states and commands, the camera a PNG sequence; DIR/rig.toml points at all four, so
+    `acq rig check` and `runtime run --rig DIR/rig.toml` use the real client libraries against it.
+
+    \b
+    Example:
+      acq twin-serve --specimen rib-04 --dir /tmp/served &
+      runtime register rib-04 --out /tmp/rib-04.toml
+      runtime run --rig /tmp/served/rig.toml --registration /tmp/rib-04.toml --specimen rib-04 --trials 1
+    """
+    from .devices.served_twin import ServedTwin
+
+    if folder.exists() and any(folder.iterdir()):
+        click.echo(f"error: --dir {folder} is not empty", err=True)
+        sys.exit(2)
+    try:
+        served = ServedTwin(specimen, folder / "frames", seed=seed, dds_domain=dds_domain,
+                            lifetime_s=duration_s).start()
+    except (OSError, ValueError) as exc:
+        click.echo(f"error: cannot serve the twin: {exc}", err=True)
+        sys.exit(2)
+    try:
+        rig = folder / "rig.toml"
+        rig.write_text(served.rig_file_text())
+        click.echo(f"serving twin {specimen}: rig file {rig} (DAQ {served.daq_server.address}, ADS 127.0.0.1:48898, "
+                   f"DDS domain {dds_domain}); Ctrl-C stops", err=True)
+        t_end = time.monotonic() + duration_s
+        while time.monotonic() < t_end:
+            time.sleep(0.2)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        served.stop()
