@@ -11,9 +11,9 @@ libraries against one coherent plant:
 - **robot:** a Cyclone DDS participant publishes every joint state of the twin robot on the ROS 2
   topic and feeds received joint-position commands to it;
 - **camera:** the IR frames are written as a 16-bit PNG sequence that ``cv2.VideoCapture`` plays. The
-  sequence starts when the DAQ task starts, with the newest ``camera_buffer_frames`` frames already
-  there, so the reader stays that many frame periods behind live; the rig file declares that buffer in
-  ``camera.latency_s``.
+  sequence (re)starts whenever a DAQ task starts (a client session begins), with the newest
+  ``camera_buffer_frames`` frames already there, so the reader stays that many frame periods behind
+  live; the rig file declares that buffer in ``camera.latency_s``. One client session at a time.
 
 ``rig_file_text()`` gives the rig file that points at all four. The plant's truth (temperature rise,
 layer) stays on this side, for tests to check the cut.
@@ -89,6 +89,9 @@ class ServedTwin:
     camera_buffer_frames : int
         Frames already in the sequence when it starts (the reader's lag, in frame periods).
     """
+
+    KEEP_S = 10
+    """Seconds of DAQ samples and camera frames kept for the clients."""
 
     def __init__(self, specimen: str, frames_dir: str | Path, *, seed: int = 0, dds_domain: int = 0,
                  lifetime_s: float = 120.0, camera_buffer_frames: int = 5):
@@ -219,12 +222,15 @@ stale_s = 0.2
 
     # ---- the plant ---------------------------------------------------------------------------
     def on_daq_start(self, t_origin_ns: int) -> int:
-        """A DAQ task starts at ``t_origin_ns``: start the camera sequence; return the sample offset."""
+        """A DAQ task starts at ``t_origin_ns`` (a client session begins): restart the camera sequence with
+        the newest buffered frames; return the task's sample offset in the plant."""
         with self.lock:
             self._advance(t_origin_ns)
-            for raw in self._frames[-self.camera_buffer_frames:]:
+            for f in self.frames_dir.glob("f_*.png"):
+                f.unlink()
+            self._frame_k = 0
+            for raw in self._frames:
                 self._write_frame(raw)
-            self._frames = []
             return int(round((t_origin_ns - self.t0_ns) * self.params.daq_fs_hz / 1e9))
 
     def daq_volts(self, first: int, n: int) -> np.ndarray:
@@ -239,7 +245,6 @@ stale_s = 0.2
                 raise ValueError(f"DAQ samples from {first} are no longer buffered")
             i0 = blocks[0][0]
             data = np.concatenate([v for _, v in blocks])[first - i0:end - i0]
-            self._daq = [(i, v) for i, v in self._daq if i + len(v) > first - 10 * self.params.daq_fs_hz]
             return data.astype(np.float64)
 
     def _run(self) -> None:
@@ -261,6 +266,9 @@ stale_s = 0.2
         for first, volts in rig.hub.take("daq"):
             self._daq.append((int(first), volts))
             self._daq_end = int(first) + len(volts)
+        keep = self._daq_end - self.KEEP_S * self.params.daq_fs_hz
+        while len(self._daq) > 1 and self._daq[0][0] + len(self._daq[0][1]) < keep:
+            self._daq.pop(0)
         for rb in rig.robot.read():
             for t, q in zip(rb.t_ns, rb.q):
                 t = int(t)
@@ -270,9 +278,8 @@ stale_s = 0.2
             if len(sb.n_meas):
                 self.plc.set_measured(float(sb.n_meas[-1]))
         for fr in rig.camera.read():
-            if self._frame_k is None:
-                self._frames = (self._frames + [fr.raw])[-self.camera_buffer_frames:]
-            else:
+            self._frames = (self._frames + [fr.raw])[-self.camera_buffer_frames:]
+            if self._frame_k is not None:
                 self._write_frame(fr.raw)
         for tb in rig.truth.read():
             self.truth_dT.append(np.asarray(tb.dT, dtype=float))
@@ -288,6 +295,9 @@ stale_s = 0.2
         if not cv2.imwrite(str(tmp), raw):
             raise OSError(f"cannot write {tmp}")
         os.replace(tmp, path)  # the reader never sees a half-written frame
+        old = self.frames_dir / f"f_{k - int(self.KEEP_S * self.params.ir_fps):05d}.png"
+        if old.exists():  # the reader is a few frames behind: frames older than KEEP_S are not needed
+            old.unlink()
         self._frame_k = k + 1
 
     def max_true_dT(self) -> float:

@@ -23,6 +23,7 @@ def test_twin_serve_answers_every_backend_of_its_rig_file(tmp_path):
         assert rig.exists(), proc.stderr.read() if proc.poll() is not None else "no rig file"
         time.sleep(0.2)
         rows = {r.family: r for r in check_rig(str(rig), burst_s=0.5)}
+        again = {r.family: r for r in check_rig(str(rig), burst_s=0.5)}  # a second client session: fresh streams
     finally:
         proc.terminate()
         proc.wait(10)
@@ -30,6 +31,7 @@ def test_twin_serve_answers_every_backend_of_its_rig_file(tmp_path):
                                                         "robot": "dds"}
     assert "fx " in rows["daq"].ranges and "p " in rows["daq"].ranges
     assert rows["camera"].rate.endswith("256x192") and "degC" in rows["camera"].ranges
+    assert again["camera"].rate.endswith("256x192") and "fx " in again["daq"].ranges
     assert 80 <= float(rows["robot"].rate.split()[0]) <= 120 and rows["spindle"].ranges.startswith("n_meas")
 
 
