@@ -143,6 +143,10 @@ def run_trial(cfg: TrialConfig, bundles: Bundles, repeat: int, constant: bool, r
     policy_name = "constant" if constant else "learned"
     rig = rig or make_rig(cfg, seed)
     reg = registration_for(cfg, rig)
+    robot_hz = float(getattr(rig.robot, "rate_hz", cfg.servo.rate_hz))
+    if cfg.servo.rate_hz > robot_hz * (1 + 1e-9):
+        raise RuntimeUsageError(f"--servo-hz {cfg.servo.rate_hz:g} exceeds the robot's command rate {robot_hz:g} Hz "
+                                "(robot.rate_hz)")
     sid = f"{cfg.specimen}_{cfg.protocol}_{policy_name}_r{repeat}_s{seed}"
     folder = Path(cfg.out) / sid
     if folder.exists():

@@ -163,6 +163,8 @@ def test_cli_run_and_compare(bundles_dir, tmp_path):
     assert list((out / "figures").glob("*.png"))
     r = runner.invoke(main, ["run", "--policy", str(tmp_path / "nope"), "--observer", str(obs), "--out", str(out)])
     assert r.exit_code == 2 and r.output.startswith("error:")
+    r = runner.invoke(main, common + ["--servo-hz", "200", "--overwrite"])
+    assert r.exit_code == 2 and "exceeds the robot's command rate 100 Hz" in r.output
     r = runner.invoke(main, ["compare", str(tmp_path / "empty_missing")])
     assert r.exit_code == 1
     assert "Examples" in runner.invoke(main, ["run", "--help"]).output
