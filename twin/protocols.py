@@ -18,6 +18,13 @@ KNOT_MM = 1.0
 _KNOTS: dict[tuple, np.ndarray] = {}
 
 
+def _toward_root(ix: int, iz: int) -> tuple[int, int]:
+    """The knot one step nearer (0, 0): along x first, then along z."""
+    if ix:
+        return ix - 1 if ix > 0 else ix + 1, iz
+    return 0, iz - 1 if iz > 0 else iz + 1
+
+
 def _check_action(v_f: float, n: float, a_p: float) -> tuple[float, float, float]:
     for name, val, (lo, hi) in (("v_f", v_f, V_F_LIMITS_MM_S), ("n", n, N_LIMITS_RPM), ("a_p", a_p, A_P_LIMITS_MM)):
         if not (isinstance(val, (int, float, np.floating, np.integer)) and lo <= float(val) <= hi):
@@ -75,17 +82,22 @@ class LineProtocol:
 
     # ---- joint-space interpolation over a cached IK knot grid ---------------------------------
     def _knot(self, plant, ix: int, iz: int) -> np.ndarray:
-        key = (tuple(plant.origin_m.tolist()), self.y_mm, ix, iz)
-        q = _KNOTS.get(key)
+        """IK of knot (ix, iz), seeded from its neighbour one step towards knot (0, 0), which is seeded
+        from ``Q_SEED``: every knot's solution is a function of its key alone, so a session's motion does
+        not depend on what ran before it in the process (the cache only saves time)."""
+        base = (tuple(plant.origin_m.tolist()), self.y_mm)
+        q = _KNOTS.get((*base, ix, iz))
         if q is None:
-            seed = _KNOTS.get((key[0], self.y_mm, ix - 1, iz))
-            seed = seed if seed is not None else _KNOTS.get((key[0], self.y_mm, ix + 1, iz))
-            seed = seed if seed is not None else plant.q if plant is not None else Q_SEED
-            p = plant.bone_to_world(np.array([ix * KNOT_MM, self.y_mm, iz * KNOT_MM]))
-            q = ik_dls(p, R_TOOL_DOWN, seed)
+            chain = [(ix, iz)]  # walk towards (0, 0) until a cached knot or past the root
+            while chain[-1] != (0, 0) and (*base, *_toward_root(*chain[-1])) not in _KNOTS:
+                chain.append(_toward_root(*chain[-1]))
+            seed = Q_SEED if chain[-1] == (0, 0) else _KNOTS[(*base, *_toward_root(*chain[-1]))]
             if len(_KNOTS) > 20_000:
                 _KNOTS.clear()
-            _KNOTS[key] = q
+            for jx, jz in reversed(chain):
+                p = plant.bone_to_world(np.array([jx * KNOT_MM, self.y_mm, jz * KNOT_MM]))
+                seed = q = ik_dls(p, R_TOOL_DOWN, seed)
+                _KNOTS[(*base, jx, jz)] = q
         return q
 
     def joints_for(self, plant, x_mm: float, z_mm: float) -> np.ndarray:

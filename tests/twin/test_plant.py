@@ -48,6 +48,25 @@ def test_seed_determinism_and_difference():
     assert not np.array_equal(a.daq_volts, c.daq_volts) and not np.array_equal(a.ir_raw, c.ir_raw)
 
 
+def test_a_session_does_not_depend_on_what_ran_before_it_in_the_process():
+    """The protocol's IK knot cache must only save time: a run alone equals the same run after a run
+    at another depth (whose knots would otherwise seed this one's)."""
+    from twin import protocols
+
+    def run(a_p):
+        plant = TwinPlant(specimen_from_id("rib-03"), seed=4, rig=RIG)
+        proto = LineProtocol(v_f=5.0, n=20_000, a_p=a_p, pre_cut_s=0.4, settle_s=0.1)
+        return plant.advance_to(1.5, controller=proto)
+
+    protocols._KNOTS.clear()
+    alone = run(0.6)
+    protocols._KNOTS.clear()
+    run(1.45)  # other knots first
+    after = run(0.6)
+    for name in ("q_cmd", "daq_volts", "dT"):
+        assert np.array_equal(getattr(alone, name), getattr(after, name)), name
+
+
 def test_quantisation_grid_and_clipping():
     from twin.sensors import quantise
     v = quantise(np.array([-25.0, -10.0, 0.1234, 9.99999, 12.0]), RIG.lsb_v)
