@@ -10,6 +10,7 @@ the plant; on a real rig, the lab's registration file); the twin's truth is used
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -37,6 +38,19 @@ class LoopRecord:
     completed: bool = False
     end_reason: str = ""
     t_end_ns: int = 0
+    servo_late_ns: list[int] = field(default_factory=list)  # how late each servo tick started
+    decision_compute_ns: list[int] = field(default_factory=list)  # compute time of each decision tick
+
+    def timing(self) -> dict:
+        """Loop timing for the summary [ms]: servo-tick start lateness (0 on the virtual clock) and the
+        decision tick's compute time (p50, p99, max)."""
+        out = {}
+        for name, v in (("servo_late", self.servo_late_ns), ("decision_compute", self.decision_compute_ns)):
+            a = np.asarray(v, dtype=float) / 1e6
+            out.update({f"{name}_p50_ms": float(np.percentile(a, 50)) if a.size else None,
+                        f"{name}_p99_ms": float(np.percentile(a, 99)) if a.size else None,
+                        f"{name}_max_ms": float(a.max()) if a.size else None})
+        return out
 
 
 class ClosedLoop:
@@ -266,9 +280,12 @@ class ClosedLoop:
             self.rig.poll(now)
             self.drain(now)
             if t == t_dec:
+                c0 = time.perf_counter_ns()
                 self.decision_tick(now)
+                self.rec.decision_compute_ns.append(time.perf_counter_ns() - c0)
                 t_dec += dec_ns
             if t == t_servo:
+                self.rec.servo_late_ns.append(now - t)
                 alive = self.servo_tick(now, (now - t_last) / 1e9)
                 t_last = now
                 t_servo += servo_ns

@@ -105,11 +105,26 @@ def registration_for(cfg: TrialConfig, rig) -> SpecimenRegistration:
     else:
         raise RuntimeUsageError("--registration FILE is needed with a rig file: the planner needs the "
                                 "specimen's geometry in the robot frame (see docs/runtime.md)")
+    if reg.specimen != cfg.specimen:
+        raise RuntimeUsageError(f"the registration is of specimen {reg.specimen!r}, not --specimen {cfg.specimen!r}")
     want = "rib" if cfg.protocol == "line" else "skull"
     if reg.kind != want:
         raise RuntimeUsageError(f"protocol {cfg.protocol!r} needs a {want} registration, got a {reg.kind} "
                                 f"({reg.specimen})")
     return reg
+
+
+def check_rig_limits(rig, policy) -> None:
+    """Refuse a policy whose action range leaves the rig file's ``[limits]`` (v_f, n, a_p)."""
+    limits = getattr(rig, "limits", None) or {}
+    for i, (key, name, unit) in enumerate((("v_f_mm_s", "v_f", "mm/s"), ("n_rpm", "n", "rpm"), ("a_p_mm", "a_p", "mm"))):
+        if limits.get(key) is None:
+            continue
+        lo, hi = (float(v) for v in limits[key])
+        p_lo, p_hi = float(policy.action_low[i]), float(policy.action_high[i])
+        if p_lo < lo or p_hi > hi:
+            raise RuntimeUsageError(f"the policy acts in {name} [{p_lo:g}, {p_hi:g}] {unit}, outside the rig's "
+                                    f"limits.{key} [{lo:g}, {hi:g}]")
 
 
 def default_duration_s(reg: SpecimenRegistration, v_f: float) -> float:
@@ -143,6 +158,7 @@ def run_trial(cfg: TrialConfig, bundles: Bundles, repeat: int, constant: bool, r
     policy_name = "constant" if constant else "learned"
     rig = rig or make_rig(cfg, seed)
     reg = registration_for(cfg, rig)
+    check_rig_limits(rig, bundles.policy)
     robot_hz = float(getattr(rig.robot, "rate_hz", cfg.servo.rate_hz))
     if cfg.servo.rate_hz > robot_hz * (1 + 1e-9):
         raise RuntimeUsageError(f"--servo-hz {cfg.servo.rate_hz:g} exceeds the robot's command rate {robot_hz:g} Hz "
@@ -163,7 +179,7 @@ def run_trial(cfg: TrialConfig, bundles: Bundles, repeat: int, constant: bool, r
     t0 = clock.now_ns()
     duration = cfg.max_duration_s or default_duration_s(reg, init[0])
     manifest = Manifest(
-        session_id=sid, specimen={"id": cfg.specimen, "kind": cfg.specimen.split("-")[0]}, rig=rig.describe(),
+        session_id=sid, specimen={"id": cfg.specimen, "kind": reg.kind}, rig=rig.describe(),
         devices={d.family: d.describe() for d in rig.devices if d.family != "truth"},
         protocol={"name": f"closed_loop_{cfg.protocol}", "v_f": init[0], "n": init[1], "a_p": init[2],
                   "duration_s": duration, "schedule": [], "policy": policy_name, "repeat": repeat},
@@ -223,6 +239,7 @@ def run_trial(cfg: TrialConfig, bundles: Bundles, repeat: int, constant: bool, r
                **metrics, "duration_s": (rec.t_end_ns - t0) / 1e9,
                "interventions": [d for d in loop.safety.interventions()],
                "cooling_dwell_s": loop.safety.cooling_dwell_s(rec.t_end_ns),
+               "timing": {"clock": clock.describe()["kind"], "servo_hz": cfg.servo.rate_hz, **rec.timing()},
                "session": sid}
     (folder / SUMMARY).write_text(json.dumps(summary, indent=2))
     return summary

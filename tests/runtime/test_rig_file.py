@@ -80,6 +80,16 @@ def test_a_rig_file_needs_a_registration_and_real_backends(bundles_dir, tmp_path
     assert res.exit_code == 2 and "daq.backend: a closed loop through a rig file needs a real backend" in res.output
     res = CliRunner().invoke(main, base + ["--rig", str(tmp_path / "none.toml")])
     assert res.exit_code == 2 and "neither 'twin' nor a rig file" in res.output
+    SpecimenRegistration.from_twin(_plant("rib-05")).save(tmp_path / "rib-05.toml")
+    res = CliRunner().invoke(main, base + ["--rig", str(RIGS / "paper.toml"), "--registration",
+                                           str(tmp_path / "rib-05.toml")])
+    assert res.exit_code == 2 and "registration is of specimen 'rib-05', not --specimen 'rib-04'" in res.output
+    SpecimenRegistration.from_twin(_plant("rib-04")).save(tmp_path / "rib-04.toml")
+    narrow = tmp_path / "narrow.toml"
+    narrow.write_text((RIGS / "paper.toml").read_text().replace("n_rpm = [5000.0, 40000.0]", "n_rpm = [5000.0, 25000.0]"))
+    res = CliRunner().invoke(main, base + ["--rig", str(narrow), "--registration", str(tmp_path / "rib-04.toml")])
+    assert res.exit_code == 2 and "outside the rig's limits.n_rpm [5000, 25000]" in res.output
+    assert not (tmp_path / "t").exists() or not any((tmp_path / "t").iterdir())  # refused before anything ran
 
 
 def test_closed_loop_through_nidaqmx_ads_dds_and_opencv(bundles_dir, tmp_path):
@@ -108,6 +118,8 @@ def test_closed_loop_through_nidaqmx_ads_dds_and_opencv(bundles_dir, tmp_path):
     assert {k: v["backend"] for k, v in m["devices"].items()} == {
         "daq": "nidaqmx", "thermal_camera": "opencv", "robot": "dds", "spindle": "ads"}
     assert m["clock"]["kind"] == "wall"
+    tm = s["timing"]  # the wall clock: ticks start a little late, never by a whole servo period on average
+    assert tm["clock"] == "wall" and 0 <= tm["servo_late_p50_ms"] < 10.0 and tm["servo_late_max_ms"] is not None
     assert CliRunner().invoke(acq_cli, ["check", str(folder)]).exit_code == 0
 
 

@@ -35,6 +35,8 @@ def test_trial_is_a_session_with_summary(constant_trial, bundles):
         assert key in s
     assert json.loads((folder / "summary.json").read_text())["session"] == s["session"]
     assert s["max_force"] > 5.0 and s["max_dT"] > 1.0  # it really cut bone
+    tm = s["timing"]  # the virtual clock starts every tick on time; decisions cost real compute
+    assert tm["clock"] == "virtual" and tm["servo_late_max_ms"] == 0.0 and 0 < tm["decision_compute_p50_ms"] < 1e3
     rep = check_session(folder)
     assert rep.ok, rep.faults
     ev = pl.read_parquet(folder / "events.parquet")
