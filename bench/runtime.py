@@ -1,7 +1,10 @@
 """Runtime benchmark: per-tick compute of the decision loop and the servo tick (with IK), p50/p99, and the
 twin closed-loop speed as a multiple of real time. Targets: decision p99 < 5 ms, servo p99 < 0.5 ms.
 
-Usage: python bench/runtime.py --policy models/policy --observer models/observer [--specimen rib-02]
+With ``--served``, also one wall-clock trial through the four real protocols (``ServedTwin``: nidaqmx
+gRPC, ADS, DDS, image sequence): how late the 100 Hz servo ticks start, and the decision compute there.
+
+Usage: python bench/runtime.py --policy models/policy --observer models/observer [--specimen rib-02] [--served]
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ def main() -> None:
     ap.add_argument("--policy", type=Path, default=Path("models/policy"))
     ap.add_argument("--observer", type=Path, default=Path("models/observer"))
     ap.add_argument("--specimen", default="rib-02")
+    ap.add_argument("--served", action="store_true", help="also a wall-clock trial through the real protocols")
     a = ap.parse_args()
     times = {"decision": [], "servo": []}
     orig_d, orig_s = ClosedLoop.decision_tick, ClosedLoop.servo_tick
@@ -55,6 +59,30 @@ def main() -> None:
         print(f"{k:9s} tick: p50 {np.percentile(ms, 50):.3f} ms  p99 {np.percentile(ms, 99):.3f} ms  (n={len(ms)})")
     print(f"closed loop: {s['duration_s']:.1f} s of trial in {wall:.1f} s wall = {s['duration_s'] / wall:.2f}x real time "
           "(including twin, recording and finalising)")
+    ClosedLoop.decision_tick, ClosedLoop.servo_tick = orig_d, orig_s
+    if a.served:
+        served(a)
+
+
+def served(a) -> None:
+    from acq.devices.served_twin import ServedTwin
+    from runtime.registration import SpecimenRegistration
+    from runtime.trial import make_rig
+
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        twin_cfg = TrialConfig(policy=a.policy, observer=a.observer, out=tmp, specimen=a.specimen)
+        SpecimenRegistration.from_twin(make_rig(twin_cfg, 0).plant, a.specimen).save(tmp / "reg.toml")
+        with ServedTwin(a.specimen, tmp / "frames", dds_domain=201, lifetime_s=300) as st:
+            (tmp / "rig.toml").write_text(st.rig_file_text())
+            cfg = TrialConfig(policy=a.policy, observer=a.observer, out=tmp / "trials", specimen=a.specimen,
+                              rig=str(tmp / "rig.toml"), registration=tmp / "reg.toml")
+            s = run_trial(cfg, load_bundles(cfg), 0, constant=False)
+    tm = s["timing"]
+    print(f"served rig (wall clock, nidaqmx/ADS/DDS/opencv): {s['end_reason']}, {s['duration_s']:.1f} s; servo tick "
+          f"start late p50 {tm['servo_late_p50_ms']:.3f} ms, p99 {tm['servo_late_p99_ms']:.3f} ms, max "
+          f"{tm['servo_late_max_ms']:.3f} ms at {tm['servo_hz']:g} Hz; decision compute p99 "
+          f"{tm['decision_compute_p99_ms']:.3f} ms")
 
 
 if __name__ == "__main__":
