@@ -107,7 +107,7 @@ class ServedTwin:
         self.lock = threading.RLock()
         self._daq: list[tuple[int, np.ndarray]] = []
         self._daq_end = 0  # one past the newest plant DAQ sample
-        self._frames: list[np.ndarray] = []  # the newest frames before the sequence starts
+        self._frames: list[np.ndarray] = []  # the newest camera_buffer_frames frames (a restart writes them first)
         self._frame_k: int | None = None  # next file index once the sequence runs
         self.truth_dT: list[np.ndarray] = []
         self.truth_layers: set[str] = set()
