@@ -128,9 +128,9 @@ def hemisphere_consistent(quats: np.ndarray) -> np.ndarray:
     q = np.array(quats, dtype=float)
     if q.ndim != 2 or q.shape[1] != 4:
         raise ValueError(f"quats must have shape (n, 4), got {q.shape}")
-    for i in range(1, len(q)):
-        if q[i] @ q[i - 1] < 0:
-            q[i] = -q[i]
+    if len(q) > 1:  # flip i when q_i . q'_(i-1) < 0: the running product of the signs of q_i . q_(i-1)
+        d = np.einsum("ij,ij->i", q[1:], q[:-1])
+        q[1:] *= np.cumprod(np.where(d < 0, -1.0, 1.0))[:, None]
     return q
 
 

@@ -36,27 +36,35 @@ def interpolate_contours(alpha: np.ndarray, rho_o, z_o, rho_i, z_i) -> tuple[np.
     return (1 - a) * rho_o + a * rho_i, (1 - a) * z_o + a * z_i
 
 
+def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton products a * b of quaternions (..., 4) in (x, y, z, w) order (rotation a after b)."""
+    ax, ay, az, aw = np.moveaxis(a, -1, 0)
+    bx, by, bz, bw = np.moveaxis(b, -1, 0)
+    return np.stack([aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx,
+                     aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz], axis=-1)
+
+
 def _tool_quats(bone_mm: np.ndarray, curvature_radius_mm: float | None) -> np.ndarray:
-    """Tool orientation per point: R_TOOL_DOWN tilted so the tool axis is the inward sphere normal."""
+    """Tool orientation per point: R_TOOL_DOWN tilted so the tool axis is the inward sphere normal.
+
+    The tilt turns +z onto the normal n about k = z x n / |z x n| by the angle between them, as the
+    quaternion (k sin(a/2), cos(a/2)) composed with R_TOOL_DOWN's: one vectorised pass (a re-plan of a
+    whole flap is thousands of points and must not stall the servo loop on a real rig).
+    """
     n = len(bone_mm)
+    q_down = rot_to_quat(R_TOOL_DOWN)
     if curvature_radius_mm is None:
-        return np.tile(rot_to_quat(R_TOOL_DOWN), (n, 1))
+        return np.tile(q_down, (n, 1))
     centre = np.array([0.0, 0.0, -curvature_radius_mm])
     nrm = bone_mm - centre
-    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
-    out = np.empty((n, 4))
-    z = np.array([0.0, 0.0, 1.0])
-    for i in range(n):
-        axis = np.cross(z, nrm[i])
-        s, c = np.linalg.norm(axis), float(z @ nrm[i])
-        if s < 1e-12:
-            r = R_TOOL_DOWN
-        else:
-            k = axis / s
-            kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-            r = (np.eye(3) + s * kx + (1 - c) * kx @ kx) @ R_TOOL_DOWN
-        out[i] = rot_to_quat(r)
-    return hemisphere_consistent(out)
+    nrm = nrm / np.linalg.norm(nrm, axis=1, keepdims=True)
+    axis = np.column_stack([-nrm[:, 1], nrm[:, 0], np.zeros(n)])  # z x n
+    s = np.linalg.norm(axis, axis=1)
+    k = np.where(s[:, None] > 1e-12, axis / np.maximum(s, 1e-300)[:, None], 0.0)
+    c = np.clip(nrm[:, 2], -1.0, 1.0)
+    half_sin, half_cos = np.sqrt((1.0 - c) / 2.0), np.sqrt((1.0 + c) / 2.0)
+    tilt = np.column_stack([k * half_sin[:, None], half_cos])
+    return hemisphere_consistent(_quat_mul(tilt, np.broadcast_to(q_down, (n, 4))))
 
 
 class SpiralPlanner:

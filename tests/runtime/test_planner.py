@@ -80,3 +80,47 @@ def test_line_replan_c0():
     assert new.bone_mm[-1, 2] == -1.5
     assert np.abs(np.diff(new.bone_mm[:, 2])).max() <= 0.5 * 0.1 + 1e-9  # ramp slope
     assert isinstance(lp.replan(p, 3.0, cutting=True), str)
+
+
+def _tool_quats_per_point(bone_mm, rc):
+    """Reference: one Rodrigues rotation matrix per point, converted by pinocchio, then made continuous."""
+    from runtime.kinematics import R_TOOL_DOWN, rot_to_quat
+
+    nrm = bone_mm - np.array([0.0, 0.0, -rc])
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    out = np.empty((len(bone_mm), 4))
+    for i, v in enumerate(nrm):
+        axis = np.cross([0.0, 0.0, 1.0], v)
+        s, c = np.linalg.norm(axis), v[2]
+        if s < 1e-12:
+            r = R_TOOL_DOWN
+        else:
+            k = axis / s
+            kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+            r = (np.eye(3) + s * kx + (1 - c) * kx @ kx) @ R_TOOL_DOWN
+        out[i] = rot_to_quat(r)
+    for i in range(1, len(out)):
+        if out[i] @ out[i - 1] < 0:
+            out[i] = -out[i]
+    return out
+
+
+def test_vectorised_tool_orientations_equal_the_per_point_rotations():
+    from runtime.planner.spiral import _tool_quats
+
+    rng = np.random.default_rng(3)
+    phi = np.linspace(0, 14, 3000)
+    pts = np.column_stack([16 * np.cos(phi), 16 * np.sin(phi), -rng.uniform(0, 5, phi.size)])
+    pts[0] = [0.0, 0.0, 0.0]  # on the axis: no tilt
+    np.testing.assert_allclose(_tool_quats(pts, 68.0), _tool_quats_per_point(pts, 68.0), atol=1e-12)
+
+
+def test_hemisphere_consistency_flips_exactly_where_the_running_product_says():
+    from runtime.kinematics import hemisphere_consistent
+
+    q = np.random.default_rng(5).standard_normal((500, 4))
+    ref = q.copy()
+    for i in range(1, len(ref)):
+        if ref[i] @ ref[i - 1] < 0:
+            ref[i] = -ref[i]
+    np.testing.assert_array_equal(hemisphere_consistent(q), ref)

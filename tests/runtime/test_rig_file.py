@@ -172,3 +172,27 @@ def test_a_daq_lost_mid_trial_retracts_with_the_cause_logged(bundles, bundles_di
     sess = open_session(tmp_path / "trials" / s["session"])
     errors = [json.loads(d) for k, d in zip(sess.events["kind"], sess.events["detail"]) if k == "error"]
     assert any(e.get("device") == "daq" for e in errors)
+
+
+def test_a_skull_spiral_on_the_served_rig_never_stalls_the_servo(bundles, bundles_dir, tmp_path):
+    """Skull protocol through the four protocols on the wall clock, from a registration file: the spiral
+    plans and re-plans (thousands of waypoints) without holding the 100 Hz servo up long enough for any
+    watchdog; the time limit ends the trial with a retract."""
+    from acq.devices.served_twin import ServedTwin
+    from runtime.config import TrialConfig
+    from runtime.trial import make_rig, run_trial
+
+    obs, pol = bundles_dir
+    SpecimenRegistration.from_twin(_plant("skull-a")).save(tmp_path / "reg.toml")
+    with ServedTwin("skull-a", tmp_path / "frames", dds_domain=DOMAIN + 2, lifetime_s=60) as served:
+        (tmp_path / "rig.toml").write_text(served.rig_file_text())
+        cfg = TrialConfig(policy=pol, observer=obs, out=tmp_path / "trials", specimen="skull-a", protocol="spiral",
+                          trials=1, rig=str(tmp_path / "rig.toml"), registration=tmp_path / "reg.toml",
+                          max_duration_s=7.0)
+        s = run_trial(cfg, bundles, 0, constant=False, rig=make_rig(cfg, 0))
+        layers = set(served.truth_layers)
+    causes = {i["cause"] for i in s["interventions"]}
+    assert s["end_reason"] == "timeout" and not s["dura_breach"], s["interventions"]
+    assert not causes & {"daq_stale", "camera_stale", "robot_stale"}, causes
+    assert "cortical" in layers and s["max_force"] > 0.5  # the spiral reached the outer table
+    assert s["timing"]["servo_late_max_ms"] < 100.0
