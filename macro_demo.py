@@ -29,7 +29,7 @@ class DemoConfig:
     trial_specimens: tuple[str, ...] = ("rib-04", "rib-05", "rib-06")
     skull: str | None = "skull-a"
     every: int = 3  # every 3rd paper setting: 20 settings per rib, spanning the grid
-    random_runs: int = 8
+    random_runs: int = 12
     observer_epochs: int = 15
     policy_steps: int = 6000
     trials: int = 3  # paired repeats per unseen rib: 9 pairs, as the paper

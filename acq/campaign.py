@@ -1,8 +1,11 @@
 """``acq campaign``: many sessions per specimen, as fast as the twin allows, resumable.
 
 Grids: ``paper``, the paper's 60 constant settings (v_f 1..5 mm/s, n 15..30 krpm, a_p 0.5/1.0/1.5 mm);
-``random``, runs whose action steps to a new random setting within the paper's ranges every 1.5 to 3 s,
-so that the same cutting state is seen under different actions (what an offline RL policy learns from).
+``random``, runs whose action steps to a new random setting within the paper's ranges after a hold of
+0.2 to 0.8 s (2 to 8 decision periods), so that the action that follows a cutting state is often not
+the one that produced it. An offline RL policy learns what to do next from exactly those rows: with
+long holds, the state (F_rms above all) nearly determines the action in force, and the policy learns
+to repeat the action that produced the state instead of correcting it.
 """
 
 from __future__ import annotations
@@ -28,6 +31,11 @@ class CampaignConfig:
     duration_s: float | None = None
     limit: int | None = None  # first N settings per specimen (pilot runs)
     every: int = 1  # every k-th setting of the paper grid (a reduced grid that still spans it)
+    hold_s: tuple[float, float] = (0.2, 0.8)  # random grid: each setting is held for U(lo, hi) s
+
+    def __post_init__(self):
+        if len(self.hold_s) != 2 or not 0 < self.hold_s[0] <= self.hold_s[1]:
+            raise UsageError(f"hold_s must be (lo, hi) with 0 < lo <= hi, got {self.hold_s}")
 
 
 def session_id_for(specimen: str, v_f: float, n: float, a_p: float, seed: int) -> str:
@@ -53,10 +61,10 @@ def _random_runs(cfg: CampaignConfig, k: int, spec: str) -> list[RecordConfig]:
                          for a in ("v_f", "n", "a_p"))
 
         v, n, a = draw()
-        steps, t = [], float(rng.uniform(1.5, 3.0))
+        steps, t = [], float(rng.uniform(*cfg.hold_s))
         while t < 30.0:
             steps.append(ScheduleStep(round(t, 3), *draw()))
-            t += float(rng.uniform(1.5, 3.0))
+            t += float(rng.uniform(*cfg.hold_s))
         runs.append(RecordConfig(out=Path(cfg.out), specimen=spec, v_f=v, n=n, a_p=a, seed=seed,
                                  duration_s=cfg.duration_s, schedule=tuple(steps),
                                  session_id=f"{spec}_random_{i:03d}_s{seed}"))

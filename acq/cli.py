@@ -107,7 +107,7 @@ def record_cmd(rig, specimen, protocol, v_f, n, a_p, duration, seed, realtime, s
 
 @main.command("campaign")
 @click.option("--grid", type=click.Choice(["paper", "random"]), default="paper", show_default=True,
-              help="'paper': the 60 constant settings; 'random': actions stepping every 1.5-3 s.")
+              help="'paper': the 60 constant settings; 'random': a new random setting every --hold seconds.")
 @click.option("--specimens", default="rib-01,rib-02,rib-03", show_default=True, help="Comma-separated ids.")
 @click.option("--out", type=click.Path(path_type=Path), required=True)
 @click.option("--seed", type=int, default=0, show_default=True)
@@ -116,7 +116,9 @@ def record_cmd(rig, specimen, protocol, v_f, n, a_p, duration, seed, realtime, s
 @click.option("--limit", type=int, default=None, help="Only the first N settings per specimen (a pilot).")
 @click.option("--every", type=int, default=1, show_default=True,
               help="Every k-th setting of the paper grid (a reduced grid spanning the whole range).")
-def campaign_cmd(grid, specimens, out, seed, workers, duration, limit, every):
+@click.option("--hold", default="0.2,0.8", show_default=True, metavar="LO,HI",
+              help="Random grid: each setting is held for a uniform random LO..HI seconds.")
+def campaign_cmd(grid, specimens, out, seed, workers, duration, limit, every, hold):
     """Record a grid of runs on every specimen; already complete sessions are kept (resumable).
 
     \b
@@ -126,10 +128,14 @@ def campaign_cmd(grid, specimens, out, seed, workers, duration, limit, every):
     """
     from .campaign import CampaignConfig, plan, run_campaign
 
-    cfg = CampaignConfig(out=out, specimens=tuple(s.strip() for s in specimens.split(",") if s.strip()),
-                         grid=grid, seed=seed, workers=max(1, workers), duration_s=duration, limit=limit,
-                         every=every)
     try:
+        hold_s = tuple(float(x) for x in hold.split(","))
+    except ValueError:
+        fail(f"--hold must be LO,HI in seconds, got {hold!r}", 2)
+    try:
+        cfg = CampaignConfig(out=out, specimens=tuple(s.strip() for s in specimens.split(",") if s.strip()),
+                             grid=grid, seed=seed, workers=max(1, workers), duration_s=duration, limit=limit,
+                             every=every, hold_s=hold_s)
         total = len(plan(cfg))
         with Progress(TextColumn("[bold]campaign"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
                       TextColumn("{task.description}"), TimeElapsedColumn(), console=err) as bar:

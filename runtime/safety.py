@@ -79,7 +79,8 @@ class SafetySupervisor:
 
     # ---- the check ------------------------------------------------------------------------
     def soft_faults(self, s: SensorStatus) -> dict[str, str]:
-        """Active watchdog faults: cause -> reason."""
+        """Active watchdog faults: cause -> reason, in priority order (sensor watchdogs first, then the
+        decision loop, the servo and tracking, which a sensor fault can cause)."""
         c, out = self.cfg, {}
         for name, last, limit in (("daq_stale", s.last_daq_ns, c.daq_timeout_s),
                                   ("camera_stale", s.last_camera_ns, c.camera_timeout_s),
@@ -125,7 +126,11 @@ class SafetySupervisor:
                 self._since[cause] = s.t_ns
                 self._event(s.t_ns, cause, "hold", reason)
             elif (s.t_ns - self._since[cause]) / 1e9 > c.hold_s:
-                return self.trip(s.t_ns, cause, f"{reason}; persisted beyond {c.hold_s} s")
+                # retract now, but name the root cause: faults are in priority order, sensors first (a
+                # frozen or lost sensor makes the observer's input NaN, not the other way round)
+                root = next(iter(faults))
+                why = faults[root] if root == cause else f"{faults[root]} (and {cause}: {reason})"
+                return self.trip(s.t_ns, root, f"{why}; persisted beyond {c.hold_s} s")
         self.mode = HOLD if faults or self._thermal_since is not None else RUN
         return self.mode
 

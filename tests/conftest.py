@@ -1,6 +1,27 @@
-"""Shared fixtures: whole twin line cuts, recorded once per test process."""
+"""Shared fixtures: whole twin line cuts, recorded once per test process.
 
-import pytest
+Each test process computes on one core: the suite runs as ``pytest -n 2`` on two cores, and the wall-clock
+tests (the served rig) must not be starved by a training test in the other worker asking for two
+threads.
+"""
+
+import os
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import pytest  # noqa: E402
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _one_compute_thread_per_test_process():
+    import torch
+
+    set_threads = torch.set_num_threads
+    set_threads(1)
+    torch.set_num_threads = lambda n: set_threads(1)  # the trainers' ``threads`` option, held to one here
+    yield
+    torch.set_num_threads = set_threads
 
 
 @pytest.fixture(scope="session")

@@ -31,7 +31,7 @@ import numpy as np
 
 from .daq_grpc_server import LSB_V, TwinDaqServer
 from .robot_dds import COMMAND_TYPES, JOINT_NAMES, Header, JointState, Time, _Node
-from .spindle_ads import TwinSpindlePlc
+from .spindle_ads import TwinSpindlePlc, wait_listening
 
 ADS_PORT = 48898
 
@@ -138,6 +138,7 @@ class ServedTwin:
                     raise
                 time.sleep(0.05)
         self.ads_server.start()
+        wait_listening("127.0.0.1", ADS_PORT)
         self.node = _Node(self.dds_domain, "127.0.0.1")
         from cyclonedds.core import Policy, Qos
 

@@ -142,6 +142,26 @@ def _check_port_answers(host: str, port: int, timeout_s: float, where: str) -> N
                           f"within {timeout_s:g} s ({exc.strerror or exc})") from None
 
 
+def wait_listening(host: str, port: int, timeout_s: float = 2.0) -> None:
+    """Block until a server started in another thread accepts TCP connections on ``host:port``.
+
+    ``AdsTestServer.start()`` returns before its thread calls ``listen()``; a client that connects at
+    once can be refused. Raises ``TimeoutError`` naming the port after ``timeout_s``.
+    """
+    import socket
+    import time
+
+    t_end = time.monotonic() + timeout_s
+    while True:
+        try:
+            with socket.create_connection((host, port), timeout=0.2):
+                return
+        except OSError:
+            if time.monotonic() > t_end:
+                raise TimeoutError(f"nothing listens on {host}:{port} after {timeout_s:g} s") from None
+            time.sleep(0.01)
+
+
 class TwinSpindlePlc:
     """The twin's spindle controller as a PLC: an ``AdvancedHandler`` holding the three variables.
 

@@ -55,8 +55,20 @@ def test_random_grid_steps_actions_within_the_papers_ranges(tmp_path):
     assert len(runs) == 6 and len({r.seed for r in runs}) == 6
     for r in runs:
         gaps = [b.t_s - a.t_s for a, b in zip(r.schedule, r.schedule[1:])]
-        assert len(r.schedule) >= 8 and min(gaps) >= 1.5 - 1e-9 and max(gaps) <= 3.0 + 1e-9
+        assert len(r.schedule) >= 37 and min(gaps) >= 0.2 - 1e-9 and max(gaps) <= 0.8 + 1e-9
         for v, n, a in [(r.v_f, r.n, r.a_p)] + [(s.v_f, s.n, s.a_p) for s in r.schedule]:
             assert ACTION_RANGES["v_f"][0] <= v <= ACTION_RANGES["v_f"][1]
             assert ACTION_RANGES["n"][0] <= n <= ACTION_RANGES["n"][1]
             assert ACTION_RANGES["a_p"][0] <= a <= ACTION_RANGES["a_p"][1]
+
+
+def test_random_grid_hold_is_configurable_and_checked(tmp_path):
+    from acq.campaign import CampaignConfig, plan
+
+    runs = plan(CampaignConfig(out=tmp_path, specimens=("rib-01",), grid="random", limit=1, hold_s=(1.5, 3.0)))
+    gaps = [b.t_s - a.t_s for a, b in zip(runs[0].schedule, runs[0].schedule[1:])]
+    assert min(gaps) >= 1.5 - 1e-9 and max(gaps) <= 3.0 + 1e-9
+    r = CliRunner().invoke(acq_cli, ["campaign", "--grid", "random", "--hold", "0.8,0.2", "--out", str(tmp_path / "x")])
+    assert r.exit_code == 2 and "hold_s must be (lo, hi)" in r.output and not (tmp_path / "x").exists()
+    r = CliRunner().invoke(acq_cli, ["campaign", "--grid", "random", "--hold", "fast", "--out", str(tmp_path / "x")])
+    assert r.exit_code == 2 and "--hold must be LO,HI" in r.output

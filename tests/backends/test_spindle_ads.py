@@ -7,7 +7,7 @@ from pyads.testserver import AdsTestServer  # noqa: E402
 
 from acq.clock import WallClock  # noqa: E402
 from acq.devices.base import DeviceError  # noqa: E402
-from acq.devices.spindle_ads import AdsSpindle, TwinSpindlePlc  # noqa: E402
+from acq.devices.spindle_ads import AdsSpindle, TwinSpindlePlc, wait_listening  # noqa: E402
 
 pytestmark = pytest.mark.xdist_group("ads")  # the ADS test server listens on the fixed port 48898: one worker
 
@@ -17,6 +17,7 @@ def plc():
     twin = TwinSpindlePlc(accel_rpm_s=40_000)
     srv = AdsTestServer(twin.handler, ip_address="127.0.0.1", port=48898, logging=False)
     srv.start()
+    wait_listening("127.0.0.1", 48898)
     yield twin, srv
     srv.close()
 

@@ -59,3 +59,16 @@ def test_watchdog_hold_then_retract_and_temperature_without_cues():
     late = SensorStatus(int(0.9 * S), None, int(0.9 * S), int(0.9 * S), 0.0, None, None, None)
     assert sup.update(late) == RETRACT and sup.retract_cause == "daq_stale"
     assert SafetySupervisor.temperature(late) == (None, "")
+
+
+def test_a_sensor_fault_is_named_as_the_cause_of_the_decision_fault_it_produced():
+    # a frozen DAQ turns the observer's history NaN one tick before the frozen watchdog fires
+    sup = SafetySupervisor(SafetyConfig(hold_s=0.3, frozen_window_s=0.1), 0)
+    sup.decision_fault("observer: history contains NaN or infinite values")
+    t = lambda s: int(s * S)  # noqa: E731
+    assert sup.update(SensorStatus(t(3.10), t(3.10), t(3.10), t(3.10), 0.05, 5.0, 10.0, 0.0)) == HOLD
+    assert sup.update(SensorStatus(t(3.12), t(3.12), t(3.12), t(3.12), 0.12, 5.0, 10.0, 0.0)) == HOLD
+    assert sup.update(SensorStatus(t(3.41), t(3.41), t(3.41), t(3.41), 0.41, 5.0, 10.0, 0.0)) == RETRACT
+    assert sup.retract_cause == "daq_frozen"
+    ev = sup.interventions()[-1]
+    assert ev["action"] == "retract" and "force codes unchanged" in ev["reason"] and "decision" in ev["reason"]

@@ -235,3 +235,4 @@ def test_a_pitch_command_after_the_path_is_done_never_restarts_it(bundles_dir, b
         for dev in rig.devices:
             dev.stop()
             dev.close()
+

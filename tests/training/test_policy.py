@@ -9,7 +9,8 @@ import torch
 
 import training
 from training.policy.iql import DualHeadActor, DualHeadIQL, IQLTrainer
-from training.policy.train import PolicyConfig, run, transitions
+from training.errors import UsageError
+from training.policy.train import PolicyConfig, decision_stride, run, transitions
 
 
 def test_transitions_stay_in_episode():
@@ -18,6 +19,17 @@ def test_transitions_stay_in_episode():
     nxt, done = transitions(f)
     assert nxt.tolist() == [1, 1, 2, 4, 4]
     assert done.tolist() == [0, 1, 1, 0, 1]
+
+
+def test_transitions_span_a_decision_period():
+    f = pl.DataFrame({"session_id": ["a"] * 5 + ["b"] * 3, "episode": [0] * 8,
+                      "episode_end": [False] * 4 + [True] + [False] * 2 + [True]})
+    nxt, done = transitions(f, stride=2)
+    assert nxt.tolist() == [2, 3, 4, 4, 4, 7, 7, 7]
+    assert done.tolist() == [0, 0, 0, 1, 1, 0, 1, 1]  # a step past the last row ends the episode
+    assert decision_stride(0.1, 0.05) == 2 and decision_stride(0.05, 0.05) == 1
+    with pytest.raises(UsageError, match="whole number"):
+        decision_stride(0.12, 0.05)
 
 
 def test_q_min_is_the_smaller_critic():

@@ -32,6 +32,13 @@ class PolicyConfig:
     between ``action_low`` and ``action_high`` ([v_f mm/s, n rpm, a_p mm], the paper's grid).
     ``beta`` is the temperature in w = clip(exp(A / beta), 0, w_max); ``margin`` is m of eq. 12 in
     normalised depth units.
+
+    One transition spans ``decision_period_s`` (the runtime's decision period, a whole number of
+    feature hops) and ``gamma`` discounts per transition (0.9: a horizon of about 1 s). The action of
+    transition t is the one applied *after* o_t was observed (in force at the end of the next
+    window), and r_t is the reward of that window (its MRR and the F_rms, dT_hat it produced): the
+    action is paired with the state it was chosen in and with its own consequence, as in the closed
+    loop, never with the window it produced.
     """
 
     dataset: str
@@ -42,15 +49,16 @@ class PolicyConfig:
     seed: int = 0
     batch_size: int = 256
     hidden: tuple[int, ...] = (256, 256)
-    gamma: float = 0.99
+    gamma: float = 0.9
     expectile_tau: float = 0.7
-    beta: float = 1.0
+    beta: float = 0.3
     w_max: float = 100.0
     polyak: float = 0.005
     lr_value: float = 3e-4
     lr_critic: float = 3e-4
     lr_actor: float = 3e-4
     margin: float = 0.3
+    decision_period_s: float = 0.1
     lambda_ap: float = 1.0
     w_eff: float = 1.0
     w_safe: float = 1.0
@@ -75,12 +83,26 @@ class PolicyConfig:
             raise UsageError(f"clusters must be >= 2, got {self.clusters}")
         if any(h <= lo for lo, h in zip(self.action_low, self.action_high)):
             raise UsageError("action_high must exceed action_low in every component")
+        if not self.decision_period_s > 0:
+            raise UsageError(f"decision_period_s must be > 0, got {self.decision_period_s}")
+        if not 0 < self.gamma < 1:
+            raise UsageError(f"gamma must be in (0, 1), got {self.gamma}")
 
 
-def transitions(frame: pl.DataFrame) -> tuple[np.ndarray, np.ndarray]:
-    """Next-row index and done flag per row: next row of the same (session, episode); done at its end.
+def decision_stride(decision_period_s: float, hop_s: float) -> int:
+    """Feature rows per decision period; refuse a period that is not a whole number of hops."""
+    k = round(decision_period_s / hop_s)
+    if k < 1 or abs(k * hop_s - decision_period_s) > 1e-6:
+        raise UsageError(f"decision_period_s {decision_period_s:g} s is not a whole number of the dataset's "
+                         f"{hop_s:g} s feature hops")
+    return int(k)
 
-    ``frame`` must be sorted by session then time. The last row of an episode points at itself.
+
+def transitions(frame: pl.DataFrame, stride: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """Next-state index and done flag per row: ``stride`` rows on in the same (session, episode).
+
+    ``frame`` must be sorted by session then time. A row whose step would pass its episode's last row
+    points at that row and is done; the last row points at itself.
     """
     sid = frame.get_column("session_id").cast(pl.Utf8).to_numpy()
     ep = frame.get_column("episode").to_numpy()
@@ -89,8 +111,12 @@ def transitions(frame: pl.DataFrame) -> tuple[np.ndarray, np.ndarray]:
     same_next = np.zeros(n, dtype=bool)
     same_next[:-1] = (sid[1:] == sid[:-1]) & (ep[1:] == ep[:-1])
     done = ~same_next | frame.get_column("episode_end").to_numpy().astype(bool)
-    nxt = np.where(done, idx, np.minimum(idx + 1, n - 1))
-    return nxt, done.astype(np.float32)
+    nxt1 = np.where(done, idx, np.minimum(idx + 1, n - 1))
+    nxt, done = nxt1.copy(), done.astype(np.float32)
+    for _ in range(stride - 1):  # a step of ``stride`` rows; done once any row on the way ends the episode
+        done = np.maximum(done, done[nxt])
+        nxt = np.where(done > 0, nxt, nxt1[nxt])
+    return nxt, done
 
 
 def run(config: PolicyConfig, progress: Callable[[dict], None] | None = None) -> dict:
@@ -125,11 +151,14 @@ def run(config: PolicyConfig, progress: Callable[[dict], None] | None = None) ->
     o_mean, o_std = o.mean(0), np.where(o.std(0) > 1e-12, o.std(0), 1.0)
     b = torch.as_tensor(np.concatenate([(o - o_mean) / o_std, p], 1), dtype=torch.float32)
     low, high = np.asarray(config.action_low), np.asarray(config.action_high)
-    a = torch.as_tensor(to_normalised(act, low, high), dtype=torch.float32)
-    r_phys = reward(act[:, 0], act[:, 2], f, dT_hat, config.w_eff, config.w_safe, config.f_max_n,
+    hop_s = float((ds.manifest.get("feature_spec") or {}).get("hop_s", 0.05))
+    nxt, done = transitions(frame, decision_stride(config.decision_period_s, hop_s))
+    # the action chosen after o_t is the one in force at the next state's window end; r_t is that window's
+    act_t, f_r, dT_r = act[nxt], f[nxt], dT_hat[nxt]
+    a = torch.as_tensor(to_normalised(act_t, low, high), dtype=torch.float32)
+    r_phys = reward(act_t[:, 0], act_t[:, 2], f_r, dT_r, config.w_eff, config.w_safe, config.f_max_n,
                     config.dT_max_c, config.cutter_radius_mm)
     r = torch.as_tensor(config.reward_scale * r_phys, dtype=torch.float32)
-    nxt, done = transitions(frame)
     nxt_t, done_t = torch.as_tensor(nxt), torch.as_tensor(done)
 
     model = DualHeadIQL(config.clusters, tuple(config.hidden))
