@@ -8,8 +8,8 @@ import pytest
 import torch
 
 import training
-from training.policy.iql import DualHeadActor, DualHeadIQL, IQLTrainer
 from training.errors import UsageError
+from training.policy.iql import DualHeadActor, DualHeadIQL, IQLTrainer
 from training.policy.train import PolicyConfig, decision_stride, run, transitions
 
 
