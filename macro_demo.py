@@ -148,7 +148,7 @@ def write_report(cfg: DemoConfig, out: Path, timings: dict[str, float]) -> Path:
           "## Data", "",
           f"- {df['session_id'].n_unique()} sessions on {', '.join(cfg.train_specimens)}: the paper's grid "
           f"({'all 60 settings' if cfg.every == 1 else f'every {_ordinal(cfg.every)} setting'}) and "
-          f"{cfg.random_runs} random-action runs per rib.",
+          f"{cfg.random_runs} random-action runs per rib (a new random setting every 0.2-0.8 s).",
           f"- {df.height:,} feature windows (100 ms, 50 ms hop); IR labels on {ok.mean():.1%} of them "
           f"(the rest flagged: occluded, tool not yet clear of the cut, tool out of the bone, jumps).",
           f"- Camera latency left after its configured value, estimated per session against the force: median "

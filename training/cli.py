@@ -91,15 +91,28 @@ def observer(dataset, out, holdout_specimen, modality, ablation, epochs, history
 @click.option("--out", type=click.Path(path_type=Path), default=Path("models/policy"), show_default=True)
 @click.option("--steps", type=click.IntRange(min=1), default=20000, show_default=True)
 @click.option("--clusters", type=click.IntRange(min=2), default=3, show_default=True)
+@click.option("--gamma", type=float, default=0.9, show_default=True,
+              help="Discount per transition (one decision period): 0.9 looks about 1 s ahead.")
+@click.option("--beta", type=float, default=0.3, show_default=True,
+              help="Advantage temperature: w = clip(exp(A / beta), 0, w_max); smaller follows Q more sharply.")
+@click.option("--expectile", type=float, default=0.7, show_default=True, help="Expectile tau of the value loss.")
+@click.option("--decision-period", type=float, default=0.1, show_default=True,
+              help="Seconds per transition, the runtime's decision period (a whole number of feature hops).")
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--overwrite", is_flag=True, help="Replace an existing bundle.")
-def policy(dataset, observer_path, out, steps, clusters, seed, overwrite):
-    """Fit the classifier-guided dual-head IQL policy on DATASET and write a bundle with report."""
+def policy(dataset, observer_path, out, steps, clusters, gamma, beta, expectile, decision_period, seed, overwrite):
+    """Fit the classifier-guided dual-head IQL policy on DATASET and write a bundle with report.
+
+    \b
+    Example:
+      train policy data/datasets/ribs --observer models/observer --out models/policy --steps 6000
+    """
     from training.policy.train import PolicyConfig, run
 
     with _errors():
         cfg = PolicyConfig(dataset=str(dataset), observer=str(observer_path), out=str(out), steps=steps,
-                           clusters=clusters, seed=seed, overwrite=overwrite)
+                           clusters=clusters, gamma=gamma, beta=beta, expectile_tau=expectile,
+                           decision_period_s=decision_period, seed=seed, overwrite=overwrite)
         with _progress("IQL update", steps,
                        lambda e: f"V {e['value_loss']:.4f} Q {e['critic_loss']:.4f} pi {e['actor_loss']:.4f}") as upd:
             m = run(cfg, progress=upd)

@@ -58,3 +58,12 @@ def test_observer_cli_trains(synth_dataset, tmp_path):
     assert r.exit_code == 0, r.output
     cfg = json.loads((tmp_path / "o" / "config.json").read_text())
     assert cfg["modality"] == "force" and cfg["input_columns"] == ["f_rms", "f_peak", "f_z_mean"]
+
+
+def test_policy_options_are_checked_before_anything_is_written(synth_dataset, tmp_path):
+    for opt, val, msg in (("--gamma", 1.0, "gamma must be in (0, 1)"), ("--beta", 0.0, "beta must be > 0"),
+                          ("--expectile", 1.5, "expectile_tau must be in (0, 1)"),
+                          ("--decision-period", -1.0, "decision_period_s must be > 0")):
+        r = _run("policy", synth_dataset, "--observer", tmp_path / "none", "--out", tmp_path / "p", opt, val)
+        assert r.exit_code == 2 and msg in r.output, (opt, r.output)
+        assert not (tmp_path / "p").exists()

@@ -87,6 +87,10 @@ class PolicyConfig:
             raise UsageError(f"decision_period_s must be > 0, got {self.decision_period_s}")
         if not 0 < self.gamma < 1:
             raise UsageError(f"gamma must be in (0, 1), got {self.gamma}")
+        if not 0 < self.expectile_tau < 1:
+            raise UsageError(f"expectile_tau must be in (0, 1), got {self.expectile_tau}")
+        if not self.beta > 0:
+            raise UsageError(f"beta must be > 0, got {self.beta}")
 
 
 def decision_stride(decision_period_s: float, hop_s: float) -> int:
