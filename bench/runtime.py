@@ -48,15 +48,33 @@ def main() -> None:
         return r
 
     ClosedLoop.decision_tick, ClosedLoop.servo_tick = dec, srv
+    histories = []
     with tempfile.TemporaryDirectory() as tmp:
         cfg = TrialConfig(policy=a.policy, observer=a.observer, out=Path(tmp), specimen=a.specimen)
         b = load_bundles(cfg)
+        predict = b.observer.predict_latest
+
+        def observed(h):
+            histories.append(np.array(h))
+            return predict(h)
+
+        b.observer.predict_latest = observed
         t0 = time.perf_counter()
         s = run_trial(cfg, b, 0, constant=False)
         wall = time.perf_counter() - t0
+        b.observer.predict_latest = predict
     for k, v in times.items():
         ms = np.array(v) * 1e3
         print(f"{k:9s} tick: p50 {np.percentile(ms, 50):.3f} ms  p99 {np.percentile(ms, 99):.3f} ms  (n={len(ms)})")
+    # the same observer calls replayed alone: the model's own cost, without the twin and writer beside it
+    alone = []
+    for h in histories:
+        t0 = time.perf_counter()
+        predict(h)
+        alone.append(time.perf_counter() - t0)
+    ms = np.array(alone) * 1e3
+    print(f"observer alone (the trial's {len(ms)} histories replayed): p50 {np.percentile(ms, 50):.3f} ms  "
+          f"p99 {np.percentile(ms, 99):.3f} ms")
     print(f"closed loop: {s['duration_s']:.1f} s of trial in {wall:.1f} s wall = {s['duration_s'] / wall:.2f}x real time "
           "(including twin, recording and finalising)")
     ClosedLoop.decision_tick, ClosedLoop.servo_tick = orig_d, orig_s
