@@ -48,6 +48,11 @@ class Dataset:
         return str(self.manifest["feature_spec_hash"])
 
     @property
+    def hop_s(self) -> float:
+        """Feature hop [s]: rows of one session are this far apart (the FeatureSpec default if unrecorded)."""
+        return float((self.manifest.get("feature_spec") or {}).get("hop_s", 0.05))
+
+    @property
     def observer_columns(self) -> list[str]:
         return list(self.manifest["observer_columns"])
 

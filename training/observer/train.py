@@ -196,8 +196,7 @@ def run(config: ObserverConfig, progress: Callable[[dict], None] | None = None) 
             if stale >= config.patience:
                 break
     net.load_state_dict(best_state)
-    hop_s = float((ds.manifest.get("feature_spec") or {}).get("hop_s", 0.05))
-    bound = fit_thermal_bound(_bound_runs(ds, train_s), hop_s)
+    bound = fit_thermal_bound(_bound_runs(ds, train_s), ds.hop_s)
     full_cfg = {**cfg, "kind": "observer", "feature_spec_hash": ds.feature_spec_hash,
                 "thermal_bound": bound.to_dict(),
                 "dataset_manifest_sha256": ds.manifest_sha256, "input_columns": cols,

@@ -155,8 +155,7 @@ def run(config: PolicyConfig, progress: Callable[[dict], None] | None = None) ->
     o_mean, o_std = o.mean(0), np.where(o.std(0) > 1e-12, o.std(0), 1.0)
     b = torch.as_tensor(np.concatenate([(o - o_mean) / o_std, p], 1), dtype=torch.float32)
     low, high = np.asarray(config.action_low), np.asarray(config.action_high)
-    hop_s = float((ds.manifest.get("feature_spec") or {}).get("hop_s", 0.05))
-    nxt, done = transitions(frame, decision_stride(config.decision_period_s, hop_s))
+    nxt, done = transitions(frame, decision_stride(config.decision_period_s, ds.hop_s))
     # the action chosen after o_t is the one in force at the next state's window end; r_t is that window's
     act_t, f_r, dT_r = act[nxt], f[nxt], dT_hat[nxt]
     a = torch.as_tensor(to_normalised(act_t, low, high), dtype=torch.float32)
