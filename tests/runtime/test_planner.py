@@ -124,3 +124,19 @@ def test_hemisphere_consistency_flips_exactly_where_the_running_product_says():
         if ref[i] @ ref[i - 1] < 0:
             ref[i] = -ref[i]
     np.testing.assert_array_equal(hemisphere_consistent(q), ref)
+
+
+def test_a_whole_flap_replan_costs_a_small_part_of_a_watchdog_period(skull):
+    """A pitch change re-plans the rest of the flap (thousands of waypoints) inside one servo tick on the
+    wall clock: it must stay far below the 100 ms DAQ/robot watchdogs (a per-point loop took 175 ms)."""
+    import time
+
+    sp, _ = skull
+    start = sp.spiral(0.0, 0.0, 1.0).bone_mm[5]
+    costs = []
+    for _ in range(3):
+        t0 = time.perf_counter()
+        new = sp.replan(start, 0.5, True, 0.0)
+        costs.append(time.perf_counter() - t0)
+    assert not isinstance(new, str) and len(new.bone_mm) > 2000
+    assert min(costs) < 0.02, costs
