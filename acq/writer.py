@@ -4,6 +4,10 @@ Lifecycle (after foxglove's ``mcap`` writer): ``start()`` opens the file and the
 enqueue, ``finish()`` drains the queue and writes the summary. It is a context manager, so nothing is
 left to ``__del__``. Chunks are zstd-compressed and closed at least every ``flush_every_s`` of session
 time, so a killed recorder leaves a file that ``acq recover`` reads up to about that much before the end.
+
+A real-time loop in the same process starts the writer with ``threaded=False`` and calls ``pump()`` in
+the slack after its ticks: encoding and chunk compression then never run beside a tick. (With the thread,
+the twin's rib trial on 2 cores had servo-tick p99 0.72 ms; pumped in the slack, 0.39 ms.)
 """
 
 from __future__ import annotations
@@ -41,11 +45,13 @@ class WriterError(RuntimeError):
 
 class McapSessionWriter:
     def __init__(self, path: Path, *, chunk_size: int = 1 << 20, flush_every_s: float = 0.5,
-                 queue_blocks: int = 256):
+                 queue_blocks: int = 256, threaded: bool = True):
         self.path = Path(path)
         self.chunk_size = chunk_size
         self.flush_every_ns = int(flush_every_s * 1e9)
-        self._queue: queue.Queue = queue.Queue(maxsize=queue_blocks)
+        self.threaded = threaded
+        # unthreaded, nothing drains the queue but pump(): it must not block the producer
+        self._queue: queue.Queue = queue.Queue(maxsize=queue_blocks if threaded else 0)
         self._thread: threading.Thread | None = None
         self._channels: dict[str, int] = {}
         self.error: BaseException | None = None
@@ -59,9 +65,24 @@ class McapSessionWriter:
         self._fh = open(self.path, "xb")  # buffered: the mcap writer needs it; flush() pushes chunks out
         self._mcap = Writer(self._fh, chunk_size=self.chunk_size, compression=CompressionType.ZSTD)
         self._mcap.start(profile="", library="rl-macro")
-        self._thread = threading.Thread(target=self._run, name="mcap-writer", daemon=True)
-        self._thread.start()
+        if self.threaded:
+            self._thread = threading.Thread(target=self._run, name="mcap-writer", daemon=True)
+            self._thread.start()
         return self
+
+    def pump(self) -> None:
+        """Write everything queued, in the caller's thread, for a writer started with ``threaded=False``
+        (with its thread, the thread writes and this does nothing). A write failure is kept and raised by
+        the next ``add_*`` or by ``finish()``."""
+        if self.threaded:
+            return
+        while True:
+            try:
+                item = self._queue.get_nowait()
+            except queue.Empty:
+                return
+            if self.error is None:
+                self._process(item)
 
     def finish(self) -> None:
         """Drain, write the summary and close. Raises ``WriterError`` if writing failed."""
@@ -69,6 +90,8 @@ class McapSessionWriter:
             self._queue.put(None)
             self._thread.join()
             self._thread = None
+        elif not self.threaded:
+            self.pump()
         if self.error is None:
             try:
                 self._mcap.finish()
@@ -154,15 +177,18 @@ class McapSessionWriter:
                 return
             if self.error is not None:
                 continue  # keep draining so producers never block on a dead writer
-            try:
-                self._handle(item)
-                if self._last_flush_ns is None:
-                    self._last_flush_ns = self._last_t_ns
-                elif self._last_t_ns - self._last_flush_ns >= self.flush_every_ns:
-                    self._mcap.flush()
-                    self._last_flush_ns = self._last_t_ns
-            except OSError as exc:
-                self.error = exc
+            self._process(item)
+
+    def _process(self, item) -> None:
+        try:
+            self._handle(item)
+            if self._last_flush_ns is None:
+                self._last_flush_ns = self._last_t_ns
+            elif self._last_t_ns - self._last_flush_ns >= self.flush_every_ns:
+                self._mcap.flush()
+                self._last_flush_ns = self._last_t_ns
+        except OSError as exc:
+            self.error = exc
 
     def _handle(self, item) -> None:
         kind = item[0]

@@ -4,7 +4,11 @@ twin closed-loop speed as a multiple of real time. Targets: decision p99 < 5 ms,
 With ``--served``, also one wall-clock trial through the four real protocols (``ServedTwin``: nidaqmx
 gRPC, ADS, DDS, image sequence): how late the 100 Hz servo ticks start, and the decision compute there.
 
-Usage: python bench/runtime.py --policy models/policy --observer models/observer [--specimen rib-02] [--served]
+The percentiles pool ``--trials`` trials (seeds 0..N-1, default 3: about 330 decision and 3,300 servo ticks
+on a rib), so the p99 rests on a few dozen ticks rather than one or two.
+
+Usage: python bench/runtime.py --policy models/policy --observer models/observer [--specimen rib-02]
+       [--trials 3] [--served]
 """
 
 from __future__ import annotations
@@ -31,6 +35,7 @@ def main() -> None:
     ap.add_argument("--policy", type=Path, default=Path("models/policy"))
     ap.add_argument("--observer", type=Path, default=Path("models/observer"))
     ap.add_argument("--specimen", default="rib-02")
+    ap.add_argument("--trials", type=int, default=3, help="trials pooled for the percentiles")
     ap.add_argument("--served", action="store_true", help="also a wall-clock trial through the real protocols")
     a = ap.parse_args()
     times = {"decision": [], "servo": []}
@@ -59,9 +64,12 @@ def main() -> None:
             return predict(h)
 
         b.observer.predict_latest = observed
-        t0 = time.perf_counter()
-        s = run_trial(cfg, b, 0, constant=False)
-        wall = time.perf_counter() - t0
+        wall = trial_s = 0.0
+        for seed in range(a.trials):
+            t0 = time.perf_counter()
+            s = run_trial(cfg, b, seed, constant=False)
+            wall += time.perf_counter() - t0
+            trial_s += s["duration_s"]
         b.observer.predict_latest = predict
     for k, v in times.items():
         ms = np.array(v) * 1e3
@@ -75,7 +83,7 @@ def main() -> None:
     ms = np.array(alone) * 1e3
     print(f"observer alone (the trial's {len(ms)} histories replayed): p50 {np.percentile(ms, 50):.3f} ms  "
           f"p99 {np.percentile(ms, 99):.3f} ms")
-    print(f"closed loop: {s['duration_s']:.1f} s of trial in {wall:.1f} s wall = {s['duration_s'] / wall:.2f}x real time "
+    print(f"closed loop: {trial_s:.1f} s of trial in {wall:.1f} s wall = {trial_s / wall:.2f}x real time "
           "(including twin, recording and finalising)")
     ClosedLoop.decision_tick, ClosedLoop.servo_tick = orig_d, orig_s
     if a.served:

@@ -7,6 +7,7 @@ IK step allocates only small numpy temporaries.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -48,6 +49,7 @@ class IiwaKinematics:
         self.damping2 = float(damping) ** 2
         self._eye6 = np.eye(6)
         self._e = np.empty(6)
+        self.last_ik_position_m: np.ndarray | None = None
 
     def fk(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Tool pose for joints ``q`` (7,) [rad] -> position (3,) [m] and rotation (3, 3) in the base frame."""
@@ -75,27 +77,23 @@ class IiwaKinematics:
         Returns
         -------
         q : (7,) [rad], error : float
-            Solution and its remaining pose error norm.
+            Solution and its remaining pose error norm. ``last_ik_position_m`` keeps the tool position
+            (3,) [m] of that solution, so a caller need not run the forward kinematics again.
         """
         q = np.array(q_seed, dtype=float)
         model, data, fid, e = self.model, self.data, self.frame_id, self._e
-        err = np.inf
-        for _ in range(max_iters):
-            pin.framesForwardKinematics(model, data, q)
-            m = data.oMf[fid]
+        for it in range(max_iters + 1):
+            pin.computeJointJacobians(model, data, q)  # joint placements and Jacobians in one pass
+            m = pin.updateFramePlacement(model, data, fid)
             e[:3] = p_target - m.translation
             e[3:] = pin.log3(r_target @ m.rotation.T)
-            err = float(np.sqrt(e @ e))
-            if err < tol_m:
-                return q, err
-            pin.computeJointJacobians(model, data, q)
+            err = math.sqrt(float(e @ e))
+            if err < tol_m or it == max_iters:
+                break
             j = pin.getFrameJacobian(model, data, fid, pin.LOCAL_WORLD_ALIGNED)
             q += j.T @ np.linalg.solve(j @ j.T + self.damping2 * self._eye6, e)
-        pin.framesForwardKinematics(model, data, q)
-        m = data.oMf[fid]
-        e[:3] = p_target - m.translation
-        e[3:] = pin.log3(r_target @ m.rotation.T)
-        return q, float(np.sqrt(e @ e))
+        self.last_ik_position_m = m.translation.copy()
+        return q, err
 
     def within_limits(self, q: np.ndarray, q_prev: np.ndarray, dt_s: float) -> str | None:
         """``None`` if ``q`` is inside the position limits and reachable from ``q_prev`` in ``dt_s`` within
@@ -116,11 +114,8 @@ def rot_to_quat(r: np.ndarray) -> np.ndarray:
 
 
 def quat_to_rot(q: np.ndarray) -> np.ndarray:
-    """Unit quaternion (qx, qy, qz, qw) -> rotation matrix (3, 3)."""
-    x, y, z, w = np.asarray(q, dtype=float) / np.linalg.norm(q)
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+    """Unit quaternion (qx, qy, qz, qw) -> rotation matrix (3, 3) (normalised first)."""
+    return pin.Quaternion(np.asarray(q, dtype=float)).normalized().toRotationMatrix()
 
 
 def hemisphere_consistent(quats: np.ndarray) -> np.ndarray:
@@ -142,11 +137,11 @@ def slerp(q0: np.ndarray, q1: np.ndarray, u: float) -> np.ndarray:
     if d > 0.9995:
         q = q0 + u * (q1 - q0)
         return q / np.linalg.norm(q)
-    th = np.arccos(min(d, 1.0))
-    s = np.sin(th)
-    return (np.sin((1 - u) * th) * q0 + np.sin(u * th) * q1) / s
+    th = math.acos(min(d, 1.0))
+    s = math.sin(th)
+    return (math.sin((1 - u) * th) / s) * q0 + (math.sin(u * th) / s) * q1
 
 
 def rotation_angle(q0: np.ndarray, q1: np.ndarray) -> float:
     """Relative rotation angle theta [rad] of R1 R0^T from unit quaternions (eq. 17's theta_k)."""
-    return 2.0 * float(np.arccos(min(1.0, abs(float(q0 @ q1)))))
+    return 2.0 * math.acos(min(1.0, abs(float(q0 @ q1))))

@@ -9,6 +9,7 @@ the plant; on a real rig, the lab's registration file); the twin's truth is used
 
 from __future__ import annotations
 
+import gc
 import math
 import time
 from dataclasses import dataclass, field
@@ -211,8 +212,8 @@ class ClosedLoop:
                 self.planner, SpiralPlanner) else self.planner.dura_limit_z_mm(p_bone)
         track = None
         if self.p_meas_m is not None and len(self.rec.tip_bone_mm):
-            p_cmd, _ = self.kin.fk(s.q_cmd)
-            track = float(np.linalg.norm(p_cmd - self.p_meas_m)) * 1e3
+            d = s.p_cmd_m - self.p_meas_m
+            track = math.sqrt(float(d @ d)) * 1e3
         same = 0.0 if self._daq_same_since is None else (t_ns - self._daq_same_since) / 1e9
         st = SensorStatus(t_ns, self.last["daq"], self.last["camera"], self.last["robot"], same, self.f_rms,
                           self.dT_hat, track, float(p_bone[2]), limit, self.decision.dT_bound)
@@ -263,11 +264,23 @@ class ClosedLoop:
 
     def run(self, max_duration_s: float) -> LoopRecord:
         """Run both loops until the path and the final retract are done, a safety stop, or the time limit."""
-        clock = self.clock
+        self.start()
+        gc_was_enabled = gc.isenabled()
+        gc.disable()  # the collector runs in the slack after each decision tick, never inside a tick
+        try:
+            self._run_ticks(max_duration_s)
+        finally:
+            if gc_was_enabled:
+                gc.enable()
+        self.rec.end_reason = "completed" if self.rec.completed else (self.safety.retract_cause or "stopped")
+        self.rec.t_end_ns = self.clock.now_ns()
+        return self.rec
+
+    def _run_ticks(self, max_duration_s: float) -> None:
+        clock, w = self.clock, self.writer
         servo_ns = int(round(1e9 / self.cfg.servo.rate_hz))
         dec_ns = int(round(1e9 / self.cfg.decision_hz))
         t_end = self.t0 + int(round(max_duration_s * 1e9))
-        self.start()
         t_servo, t_dec, t_last = self.t0 + servo_ns, self.t0 + dec_ns, self.t0
         timed_out = False
         while True:
@@ -279,7 +292,8 @@ class ClosedLoop:
             now = clock.now_ns()
             self.rig.poll(now)
             self.drain(now)
-            if t == t_dec:
+            decided = t == t_dec
+            if decided:
                 c0 = time.perf_counter_ns()
                 self.decision_tick(now)
                 self.rec.decision_compute_ns.append(time.perf_counter_ns() - c0)
@@ -291,6 +305,9 @@ class ClosedLoop:
                 t_servo += servo_ns
                 if not alive:
                     break
+            w.pump()  # the slack after the ticks: the session's messages are encoded here, never beside a tick
+            if decided:
+                gc.collect(1)  # young objects only, so well under a tick
             if timed_out and now > t_end + int(30e9):
                 break
         self.rig.spindle.set_speed(0.0)
@@ -299,6 +316,4 @@ class ClosedLoop:
             clock.sleep_until(t_servo)
             self.rig.poll(clock.now_ns())
             self.drain(clock.now_ns())
-        self.rec.end_reason = "completed" if self.rec.completed else (self.safety.retract_cause or "stopped")
-        self.rec.t_end_ns = clock.now_ns()
-        return self.rec
+            w.pump()

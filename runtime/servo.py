@@ -68,6 +68,7 @@ class VelocityServo:
         self.cfg, self.kin = cfg, kin
         self.q_cmd = np.array(q0, dtype=float)
         p, r = kin.fk(self.q_cmd)
+        self.p_cmd_m = p  # tool position of q_cmd [m]
         self.p_ref_mm = p * 1e3
         from .kinematics import rot_to_quat
 
@@ -139,6 +140,7 @@ class VelocityServo:
         else:
             return self.q_cmd, reason
         self.q_cmd = q_d
+        self.p_cmd_m = self.kin.last_ik_position_m
         if p_meas_m is not None:
             p_meas = np.asarray(p_meas_m, dtype=float) * 1e3
             if self._p_meas_prev is not None:

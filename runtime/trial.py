@@ -186,7 +186,7 @@ def run_trial(cfg: TrialConfig, bundles: Bundles, repeat: int, constant: bool, r
         clock=clock.describe(), software={"name": "rl-macro", "version": SOFTWARE_VERSION, "config": cfg.to_dict()},
         seed=seed, start_ns=t0)
     manifest.save(folder)
-    writer = McapSessionWriter(folder / MCAP_NAME)
+    writer = McapSessionWriter(folder / MCAP_NAME, threaded=False)  # the loop pumps it between ticks
     writer.start()
     started = []
     try:

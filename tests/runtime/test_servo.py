@@ -65,6 +65,10 @@ def test_ik_matches_fk_and_limits():
     assert err < 1e-9
     p2, _ = kin.fk(q2)
     assert np.allclose(p2, p + [0.002, -0.001, 0.001], atol=1e-9)
+    assert np.allclose(kin.last_ik_position_m, p2, atol=1e-12)  # the solution's pose, kept for the loop
+    q3, err3 = kin.ik(p + [0.02, 0.0, 0.0], r, q, max_iters=1)  # one Newton step from 20 mm away
+    assert err3 > 1e-6
+    assert np.allclose(kin.last_ik_position_m, kin.fk(q3)[0], atol=1e-12)
     assert kin.within_limits(q2, q, 0.01) is None
     bad = q.copy()
     bad[1] = 2.5

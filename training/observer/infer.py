@@ -11,6 +11,7 @@ import torch
 from training.bundle import read_bundle
 from training.dataset import history_windows, pad_history
 from training.errors import DataError
+from training.lean import LeanObserverNet, check_close
 from training.observer.model import ObserverNet
 from training.observer.thermal_bound import ThermalBound
 
@@ -50,6 +51,11 @@ class Observer:
         self._t_std = float(normalisation["target_std"])
         tb = config.get("thermal_bound")
         self.thermal_bound = ThermalBound.from_dict(tb) if tb else None
+        self._lean = LeanObserverNet(self.net)
+        probe = np.random.default_rng(0).standard_normal((2, self.history, self.n_inputs)).astype(np.float32)
+        with torch.inference_mode():
+            ref = self.net(torch.from_numpy(probe))[:, -1]
+        check_close("observer", np.array([self._lean(w) for w in probe]), ref)
 
     @property
     def n_inputs(self) -> int:
@@ -104,15 +110,16 @@ class Observer:
         """dT_hat [C] of the newest row of a live history, shape (1..H, n_inputs), oldest first.
 
         Pass the session's rows from its start while fewer than H exist; the same left padding as in
-        training is applied, so this equals ``predict`` on the same rows.
+        training is applied, so this equals ``predict`` on the same rows (to float32 rounding: one window
+        goes through the lean NumPy pass, ``training.lean``, checked against the network at load).
         """
         h = np.asarray(history, dtype=np.float64)
         if h.ndim != 2 or h.shape[1] != self.n_inputs:
             raise ValueError(f"history must have shape (rows, {self.n_inputs}), got {h.shape}")
         if not np.isfinite(h).all():
             raise ValueError("history contains NaN or infinite values")
-        w = self.normalise(pad_history(h, self.history))[None]
-        return float(self.predict_windows(w)[0])
+        y = self._lean(self.normalise(pad_history(h, self.history)))
+        return y * self._t_std + self._t_mean
 
 
 def load_observer(path: str | Path, expected_spec_hash: str | None = None) -> Observer:

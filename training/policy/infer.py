@@ -8,6 +8,7 @@ import numpy as np
 import torch
 
 from training.bundle import read_bundle
+from training.lean import LeanMLP, check_close
 from training.policy.classifier import RegimeClassifier
 from training.policy.iql import N_OBS, DualHeadActor
 
@@ -45,11 +46,28 @@ class Policy:
         self.action_high = np.asarray(nm["action_high"], dtype=np.float64)
         ca = config["constant_action"]
         self.constant_action = (float(ca["v_f"]), float(ca["n"]), float(ca["a_p"]))
+        # one belief per decision tick: lean NumPy passes, checked against the networks here
+        self._lean_classifier = LeanMLP(self.classifier.net)
+        self._lean_feed_speed = LeanMLP(self.actor.feed_speed_head)
+        self._lean_depth = LeanMLP(self.actor.depth_head)
+        probe = np.random.default_rng(0).standard_normal((4, N_OBS + self.n_clusters)).astype(np.float32)
+        with torch.inference_mode():
+            oc = torch.from_numpy(probe[:, :2])
+            check_close("classifier", self._lean_classifier(probe[:, :2]), self.classifier(oc))
+            check_close("actor", self._lean_actor(probe), self.actor(torch.from_numpy(probe)))
+
+    def _lean_actor(self, z: np.ndarray) -> np.ndarray:
+        """The actor's tanh outputs for network inputs ``z`` (n, 3 + K), as ``DualHeadActor.forward``."""
+        return np.tanh(np.concatenate([self._lean_feed_speed(z), self._lean_depth(z[:, N_OBS:])], -1))
 
     def probabilities(self, f_rms, s_ent) -> np.ndarray:
         """Regime probabilities p (..., K) of the frozen classifier for F_rms [N] and S_ent."""
         oc = np.stack(np.broadcast_arrays(np.asarray(f_rms, float), np.asarray(s_ent, float)), -1)
         z = ((oc - self._oc_mean) / self._oc_std).astype(np.float32)
+        if oc.ndim == 1:  # one belief (the decision tick): the lean pass
+            logits = self._lean_classifier(z).astype(np.float64)
+            e = np.exp(logits - logits.max())
+            return e / e.sum()
         with torch.inference_mode():
             return self.classifier.probabilities(torch.from_numpy(z.reshape(-1, 2))).numpy().reshape(
                 *oc.shape[:-1], self.n_clusters).astype(np.float64)
@@ -62,12 +80,16 @@ class Policy:
             raise ValueError("dT_hat, f_rms and s_ent must be finite")
         return np.concatenate([o, self.probabilities(o[..., 1], o[..., 2])], -1)
 
-    def _network_input(self, belief: np.ndarray) -> torch.Tensor:
+    def _network_z(self, belief: np.ndarray) -> np.ndarray:
+        """Network input (n, 3 + K) float32: standardised observations, then p."""
         b = np.asarray(belief, dtype=np.float64)
         if b.shape[-1] != N_OBS + self.n_clusters:
             raise ValueError(f"belief must end in {N_OBS + self.n_clusters} values, got shape {b.shape}")
         z = np.concatenate([(b[..., :N_OBS] - self._o_mean) / self._o_std, b[..., N_OBS:]], -1)
-        return torch.from_numpy(z.reshape(-1, z.shape[-1]).astype(np.float32))
+        return z.reshape(-1, z.shape[-1]).astype(np.float32)
+
+    def _network_input(self, belief: np.ndarray) -> torch.Tensor:
+        return torch.from_numpy(self._network_z(belief))
 
     def act_normalised(self, belief: np.ndarray) -> np.ndarray:
         """Actor output in [-1, 1], shape (n, 3)."""
@@ -77,8 +99,11 @@ class Policy:
     def act(self, belief):
         """Action for a belief: (v_f, n, a_p) floats for shape (3 + K,); an (n, 3) array for (n, 3 + K)."""
         b = np.asarray(belief, dtype=np.float64)
-        a = to_physical(self.act_normalised(b), self.action_low, self.action_high)
-        return tuple(float(x) for x in a[0]) if b.ndim == 1 else a
+        if b.ndim == 1:  # one belief (the decision tick): the lean pass
+            z = self._network_z(b)
+            a = to_physical(self._lean_actor(z).astype(np.float64), self.action_low, self.action_high)
+            return tuple(float(x) for x in a[0])
+        return to_physical(self.act_normalised(b), self.action_low, self.action_high)
 
     def depth_per_cluster(self) -> np.ndarray:
         """a_p [mm] the depth head gives each one-hot regime, shape (K,)."""
