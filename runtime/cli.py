@@ -44,7 +44,8 @@ def main():
 @click.option("--protocol", type=click.Choice(["line", "spiral"]), default="line", show_default=True)
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
 @click.option("--servo-hz", type=float, default=100.0, show_default=True)
-@click.option("--decision-hz", type=float, default=10.0, show_default=True)
+@click.option("--decision-hz", type=float, default=10.0, show_default=True,
+              help="Decision rate; must be the one the policy was trained for (train policy --decision-period).")
 @click.option("--max-duration", type=float, default=None, help="Time limit per trial [s].")
 @click.option("--realtime", is_flag=True, help="Run on the wall clock instead of the virtual clock.")
 @click.option("--overwrite", is_flag=True, help="Replace existing trial folders.")

@@ -62,7 +62,20 @@ def load_bundles(cfg: TrialConfig, spec: FeatureSpec | None = None) -> Bundles:
         raise RuntimeDataError(f"refusing bundle: {exc}") from None
     except (DataError, TrainingError, FileNotFoundError, OSError, KeyError, ValueError) as exc:
         raise RuntimeDataError(f"cannot load bundle: {exc}") from None
+    check_decision_period(pol.config, cfg.decision_hz, cfg.policy)
     return Bundles(obs, pol, spec)
+
+
+def check_decision_period(policy_config: dict, decision_hz: float, where="the policy bundle") -> None:
+    """Refuse a decision rate other than the one the policy's transitions were built for: its Q-values
+    and discount describe one decision period, so another period runs a policy it was not trained as.
+    Bundles from before the period was recorded are accepted (they were all trained at 0.1 s)."""
+    period = policy_config.get("decision_period_s")
+    if period is not None and abs(1.0 / decision_hz - float(period)) > 1e-9:
+        raise RuntimeUsageError(
+            f"--decision-hz {decision_hz:g} is a decision every {1.0 / decision_hz:g} s, but {where} was trained "
+            f"for one every {float(period):g} s: use --decision-hz {1.0 / float(period):g}, or retrain it with "
+            f"train policy --decision-period {1.0 / decision_hz:g}")
 
 
 def make_rig(cfg: TrialConfig, seed: int):

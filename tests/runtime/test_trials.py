@@ -167,6 +167,9 @@ def test_cli_run_and_compare(bundles_dir, tmp_path):
     assert r.exit_code == 2 and r.output.startswith("error:")
     r = runner.invoke(main, common + ["--servo-hz", "200", "--overwrite"])
     assert r.exit_code == 2 and "exceeds the robot's command rate 100 Hz" in r.output
+    r = runner.invoke(main, common + ["--decision-hz", "20", "--overwrite"])  # the bundle was trained at 0.1 s
+    assert r.exit_code == 2 and "trained for one every 0.1 s: use --decision-hz 10" in r.output
+    assert len(r.output.strip().splitlines()) == 1
     r = runner.invoke(main, ["compare", str(tmp_path / "empty_missing")])
     assert r.exit_code == 1
     assert "Examples" in runner.invoke(main, ["run", "--help"]).output
