@@ -98,9 +98,16 @@ def observer(dataset, out, holdout_specimen, modality, ablation, epochs, history
 @click.option("--expectile", type=float, default=0.7, show_default=True, help="Expectile tau of the value loss.")
 @click.option("--decision-period", type=float, default=0.1, show_default=True,
               help="Seconds per transition, the runtime's decision period (a whole number of feature hops).")
+@click.option("--w-safe", type=float, default=1.0, show_default=True,
+              help="Weight of the force and temperature penalty in the reward (eq. 9).")
+@click.option("--diversity-margin", type=float, default=0.3, show_default=True,
+              help="Margin m of the depth-diversity loss (eq. 12), in the depth head's [-1, 1] units.")
+@click.option("--diversity-weight", type=float, default=1.0, show_default=True,
+              help="Weight lambda of the depth-diversity loss; 0 leaves the depths to the advantage-weighted fit.")
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--overwrite", is_flag=True, help="Replace an existing bundle.")
-def policy(dataset, observer_path, out, steps, clusters, gamma, beta, expectile, decision_period, seed, overwrite):
+def policy(dataset, observer_path, out, steps, clusters, gamma, beta, expectile, decision_period, w_safe,
+           diversity_margin, diversity_weight, seed, overwrite):
     """Fit the classifier-guided dual-head IQL policy on DATASET and write a bundle with report.
 
     \b
@@ -112,13 +119,15 @@ def policy(dataset, observer_path, out, steps, clusters, gamma, beta, expectile,
     with _errors():
         cfg = PolicyConfig(dataset=str(dataset), observer=str(observer_path), out=str(out), steps=steps,
                            clusters=clusters, gamma=gamma, beta=beta, expectile_tau=expectile,
-                           decision_period_s=decision_period, seed=seed, overwrite=overwrite)
+                           decision_period_s=decision_period, w_safe=w_safe, margin=diversity_margin,
+                           lambda_ap=diversity_weight, seed=seed, overwrite=overwrite)
         with _progress("IQL update", steps,
                        lambda e: f"V {e['value_loss']:.4f} Q {e['critic_loss']:.4f} pi {e['actor_loss']:.4f}") as upd:
             m = run(cfg, progress=upd)
     c = m["constant_action"]
     click.echo(f"wrote {out}: q_improvement_fraction {m['q_improvement_fraction']:.3f}; constant baseline "
-               f"v_f {c['v_f']:.2f} mm/s, n {c['n']:.0f} rpm, a_p {c['a_p']:.2f} mm")
+               f"v_f {c['v_f']:.2f} mm/s, n {c['n']:.0f} rpm, a_p {c['a_p']:.2f} mm; depth per regime "
+               + ", ".join(f"{d:.2f}" for d in m["depth_per_cluster_mm"]) + " mm")
 
 
 if __name__ == "__main__":

@@ -63,7 +63,20 @@ def test_observer_cli_trains(synth_dataset, tmp_path):
 def test_policy_options_are_checked_before_anything_is_written(synth_dataset, tmp_path):
     for opt, val, msg in (("--gamma", 1.0, "gamma must be in (0, 1)"), ("--beta", 0.0, "beta must be > 0"),
                           ("--expectile", 1.5, "expectile_tau must be in (0, 1)"),
-                          ("--decision-period", -1.0, "decision_period_s must be > 0")):
+                          ("--decision-period", -1.0, "decision_period_s must be > 0"),
+                          ("--w-safe", -1.0, "w_safe must be >= 0"),
+                          ("--diversity-margin", -0.1, "margin must be >= 0"),
+                          ("--diversity-weight", -2.0, "lambda_ap must be >= 0")):
         r = _run("policy", synth_dataset, "--observer", tmp_path / "none", "--out", tmp_path / "p", opt, val)
         assert r.exit_code == 2 and msg in r.output, (opt, r.output)
         assert not (tmp_path / "p").exists()
+
+
+def test_policy_reward_and_diversity_options_reach_the_bundle(trained_observer, synth_dataset, tmp_path):
+    obs, _ = trained_observer
+    r = _run("policy", synth_dataset, "--observer", obs, "--out", tmp_path / "p", "--steps", "30", "--w-safe", "2.5",
+             "--diversity-margin", "0.2", "--diversity-weight", "0")
+    assert r.exit_code == 0, r.output
+    cfg = json.loads((tmp_path / "p" / "config.json").read_text())
+    assert (cfg["w_safe"], cfg["margin"], cfg["lambda_ap"]) == (2.5, 0.2, 0.0)
+    assert "depth per regime" in r.output and r.output.strip().endswith("mm")

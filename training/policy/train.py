@@ -91,6 +91,9 @@ class PolicyConfig:
             raise UsageError(f"expectile_tau must be in (0, 1), got {self.expectile_tau}")
         if not self.beta > 0:
             raise UsageError(f"beta must be > 0, got {self.beta}")
+        for name in ("w_safe", "w_eff", "margin", "lambda_ap"):
+            if not getattr(self, name) >= 0:
+                raise UsageError(f"{name} must be >= 0, got {getattr(self, name)}")
 
 
 def decision_stride(decision_period_s: float, hop_s: float) -> int:
