@@ -104,10 +104,13 @@ def observer(dataset, out, holdout_specimen, modality, ablation, epochs, history
               help="Margin m of the depth-diversity loss (eq. 12), in the depth head's [-1, 1] units.")
 @click.option("--diversity-weight", type=float, default=1.0, show_default=True,
               help="Weight lambda of the depth-diversity loss; 0 leaves the depths to the advantage-weighted fit.")
+@click.option("--diversity", type=click.Choice(["ordered", "symmetric"]), default="ordered", show_default=True,
+              help="ordered: a harder regime (higher mean F_rms) cuts at least the margin shallower than a softer "
+                   "one; symmetric: eq. 12 as published, which only keeps the depths apart.")
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--overwrite", is_flag=True, help="Replace an existing bundle.")
 def policy(dataset, observer_path, out, steps, clusters, gamma, beta, expectile, decision_period, w_safe,
-           diversity_margin, diversity_weight, seed, overwrite):
+           diversity_margin, diversity_weight, diversity, seed, overwrite):
     """Fit the classifier-guided dual-head IQL policy on DATASET and write a bundle with report.
 
     \b
@@ -120,7 +123,7 @@ def policy(dataset, observer_path, out, steps, clusters, gamma, beta, expectile,
         cfg = PolicyConfig(dataset=str(dataset), observer=str(observer_path), out=str(out), steps=steps,
                            clusters=clusters, gamma=gamma, beta=beta, expectile_tau=expectile,
                            decision_period_s=decision_period, w_safe=w_safe, margin=diversity_margin,
-                           lambda_ap=diversity_weight, seed=seed, overwrite=overwrite)
+                           lambda_ap=diversity_weight, diversity=diversity, seed=seed, overwrite=overwrite)
         with _progress("IQL update", steps,
                        lambda e: f"V {e['value_loss']:.4f} Q {e['critic_loss']:.4f} pi {e['actor_loss']:.4f}") as upd:
             m = run(cfg, progress=upd)

@@ -75,8 +75,8 @@ def test_policy_options_are_checked_before_anything_is_written(synth_dataset, tm
 def test_policy_reward_and_diversity_options_reach_the_bundle(trained_observer, synth_dataset, tmp_path):
     obs, _ = trained_observer
     r = _run("policy", synth_dataset, "--observer", obs, "--out", tmp_path / "p", "--steps", "30", "--w-safe", "2.5",
-             "--diversity-margin", "0.2", "--diversity-weight", "0")
+             "--diversity-margin", "0.2", "--diversity-weight", "0", "--diversity", "symmetric")
     assert r.exit_code == 0, r.output
     cfg = json.loads((tmp_path / "p" / "config.json").read_text())
-    assert (cfg["w_safe"], cfg["margin"], cfg["lambda_ap"]) == (2.5, 0.2, 0.0)
+    assert (cfg["w_safe"], cfg["margin"], cfg["lambda_ap"], cfg["diversity"]) == (2.5, 0.2, 0.0, "symmetric")
     assert "depth per regime" in r.output and r.output.strip().endswith("mm")

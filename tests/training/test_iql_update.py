@@ -19,6 +19,8 @@ from training.policy.iql import (
     expectile_loss,
     expectile_loss_grad,
     mlp,
+    ordered_diversity_loss,
+    ordered_diversity_loss_grad,
 )
 from training.policy.optim import FlatAdam, flatten_parameters
 
@@ -41,6 +43,9 @@ def test_loss_gradients_match_autograd():
     for depths in ([0.1, 0.3, 0.9, -0.2], [0.0, 0.05, 0.6], [-0.9, 0.0, 0.9]):
         d = torch.tensor(depths, dtype=torch.float64)
         assert torch.allclose(diversity_loss_grad(d, 0.5), _autograd(lambda x: diversity_loss(x, 0.5), d))
+        order = torch.arange(len(depths)).flip(0)  # any order: the last cluster the softest
+        assert torch.allclose(ordered_diversity_loss_grad(d, 0.5, order),
+                              _autograd(lambda x: ordered_diversity_loss(x, 0.5, order), d))
     with pytest.raises(ValueError, match="tau"):
         expectile_loss_grad(diff, 0.0)
 
@@ -73,7 +78,10 @@ def _autograd_losses(m: DualHeadIQL, b, a, r, b2, done, tr: IQLTrainer):
     critic_loss = sum((q(ba).squeeze(-1) - y).square().mean() for q in m.critics)
     w = advantage_weights(q_t - v.detach(), tr.beta, tr.w_max)
     eye = torch.eye(m.actor.n_clusters, dtype=b.dtype)
-    actor_loss = awr_loss(m.actor(b), a, w) + tr.lambda_ap * diversity_loss(m.actor.depth(eye), tr.margin)
+    depth = m.actor.depth(eye)
+    div = (diversity_loss(depth, tr.margin) if tr.depth_order is None
+           else ordered_diversity_loss(depth, tr.margin, tr.depth_order))
+    actor_loss = awr_loss(m.actor(b), a, w) + tr.lambda_ap * div
     return value_loss, critic_loss, actor_loss
 
 
@@ -88,7 +96,8 @@ def _batch(n, k, seed=0):
     return b, a, r, b2, done
 
 
-def test_iql_step_gradients_and_losses_equal_autograd():
+@pytest.mark.parametrize("depth_order", [None, (2, 0, 1)])
+def test_iql_step_gradients_and_losses_equal_autograd(depth_order):
     torch.manual_seed(3)
     model = DualHeadIQL(3, (24, 16)).double()
     # make the target critics differ from the online ones, as they do after the first step
@@ -96,7 +105,8 @@ def test_iql_step_gradients_and_losses_equal_autograd():
         for p in model.critic_targets.parameters():
             p.add_(0.05 * torch.randn_like(p))
     ref = copy.deepcopy(model)
-    tr = IQLTrainer(model, lambda_ap=0.7, margin=0.4, beta=0.5)
+    tr = IQLTrainer(model, lambda_ap=0.7, margin=0.4, beta=0.5,
+                    depth_order=None if depth_order is None else torch.tensor(depth_order))
     batch = _batch(32, 3)
     losses = _autograd_losses(ref, *batch, tr)
     sum(losses).backward()

@@ -7,7 +7,13 @@ import pytest
 import torch
 
 from training.metrics import regression_metrics
-from training.policy.iql import advantage_weights, awr_loss, diversity_loss, expectile_loss
+from training.policy.iql import (
+    advantage_weights,
+    awr_loss,
+    diversity_loss,
+    expectile_loss,
+    ordered_diversity_loss,
+)
 from training.policy.kmeans import kmeans
 from training.policy.reward import contact_angle, mrr, reward, safety_penalty
 
@@ -41,6 +47,17 @@ def test_diversity_loss_eq12():
     assert float(diversity_loss(torch.tensor([-0.9, 0.0, 0.9]), margin=0.5)) == 0.0
     # collapsed heads pay the full margin for every pair
     assert float(diversity_loss(torch.zeros(4), margin=0.2)) == pytest.approx(6 * 0.2 / 4)
+
+
+def test_ordered_diversity_fixes_the_sign_of_each_gap():
+    order = torch.tensor([0, 1, 2])  # cluster 0 the softest, 2 the hardest: depths must fall along it
+    assert float(ordered_diversity_loss(torch.tensor([0.9, 0.0, -0.9]), 0.5, order)) == 0.0
+    # the mirror image is as far apart, so eq. 12 is content, but every gap has the wrong sign:
+    # pairs pay 0.5 + 0.9, 0.5 + 1.8, 0.5 + 0.9 -> 5.1 / 3
+    assert float(diversity_loss(torch.tensor([-0.9, 0.0, 0.9]), 0.5)) == 0.0
+    assert float(ordered_diversity_loss(torch.tensor([-0.9, 0.0, 0.9]), 0.5, order)) == pytest.approx(5.1 / 3)
+    # the order is by regime, not by index: the same depths with cluster 2 the softest are ordered
+    assert float(ordered_diversity_loss(torch.tensor([-0.9, 0.0, 0.9]), 0.5, torch.tensor([2, 1, 0]))) == 0.0
 
 
 def test_mrr_numbers():

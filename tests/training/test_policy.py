@@ -86,6 +86,10 @@ def test_policy_end_to_end(trained_observer, synth_dataset, tmp_path):
     lo, hi = np.array([1, 15000, 0.5]), np.array([5, 30000, 1.5])
     assert np.all((np.array(pol.constant_action) >= lo) & (np.array(pol.constant_action) <= hi))
     assert pol.depth_per_cluster() == pytest.approx(m["depth_per_cluster_mm"])
+    # ordered diversity (the default): depth falls from the softest regime (lowest mean F_rms) to the hardest
+    f_mean = np.array(m["cluster_mean_f_rms_n"])
+    assert m["hardness_order"] == np.argsort(f_mean).tolist()
+    assert np.all(np.diff(np.array(m["depth_per_cluster_mm"])[m["hardness_order"]]) < 0)
     for f in ("report.md", "clusters.png", "iql_losses.png", "q_values.png"):
         assert (out / f).is_file()
     with pytest.raises(training.SpecMismatchError):

@@ -74,6 +74,31 @@ def diversity_loss_grad(depth_per_cluster: torch.Tensor, margin: float) -> torch
     return -(torch.sign(gap) * active).sum(1) / k
 
 
+def ordered_diversity_loss(depth_per_cluster: torch.Tensor, margin: float, order: torch.Tensor) -> torch.Tensor:
+    """Eq. 12 with the sign of each gap fixed: (1/|C|) sum_{i<j} max(0, m - (h_p(e_{o_i}) - h_p(e_{o_j}))).
+
+    ``order`` (K,) lists the clusters from the softest regime to the hardest, so every harder regime's depth
+    must lie at least ``m`` below every softer one's. Eq. 12 itself only keeps the depths apart; when the
+    advantage-weighted fit leaves two of them close, which one ends up deeper is then left to the seed.
+    """
+    d = depth_per_cluster[order]
+    k = d.shape[0]
+    gap = d[:, None] - d[None, :]
+    iu = torch.triu_indices(k, k, offset=1)
+    return torch.relu(margin - gap[iu[0], iu[1]]).sum() / k
+
+
+def ordered_diversity_loss_grad(depth_per_cluster: torch.Tensor, margin: float, order: torch.Tensor) -> torch.Tensor:
+    """d ordered_diversity_loss / d depth_per_cluster, (K,): each short pair lifts the softer depth and
+    lowers the harder one."""
+    d = depth_per_cluster[order]
+    k = d.shape[0]
+    active = torch.triu((d[:, None] - d[None, :] < margin).to(d.dtype), diagonal=1)
+    g = torch.empty_like(depth_per_cluster)
+    g[order] = (active.sum(0) - active.sum(1)) / k
+    return g
+
+
 # ---------------------------------------------------------------- networks
 def mlp(d_in: int, hidden: tuple[int, ...], d_out: int) -> nn.Sequential:
     layers, d = [], d_in
@@ -178,10 +203,12 @@ class IQLTrainer:
 
     def __init__(self, model: DualHeadIQL, *, gamma: float = 0.99, tau: float = 0.7, beta: float = 1.0,
                  w_max: float = 100.0, polyak: float = 0.005, lr_v: float = 3e-4, lr_q: float = 3e-4,
-                 lr_pi: float = 3e-4, margin: float = 0.3, lambda_ap: float = 1.0):
+                 lr_pi: float = 3e-4, margin: float = 0.3, lambda_ap: float = 1.0,
+                 depth_order: torch.Tensor | None = None):
         self.m = model
         self.gamma, self.tau, self.beta, self.w_max = gamma, tau, beta, w_max
         self.polyak, self.margin, self.lambda_ap = polyak, margin, lambda_ap
+        self.depth_order = depth_order  # clusters softest -> hardest: the ordered form; None: eq. 12 as published
         flats = [flatten_parameters(list(net.parameters()))
                  for net in (model.value, model.critics, model.actor)]
         self._critic_flat = flats[1][0]
@@ -219,9 +246,14 @@ class IQLTrainer:
         d_acts = self.depth_head.forward(torch.cat([b[:, N_OBS:], self._eye]))
         vn, depth = vn_acts[-1].tanh(), d_acts[-1].squeeze(-1).tanh()
         pi = torch.cat([vn, depth[:n].unsqueeze(-1)], dim=-1)
-        actor_loss = awr_loss(pi, a, w) + self.lambda_ap * diversity_loss(depth[n:], self.margin)
+        if self.depth_order is None:
+            div, g_div = diversity_loss(depth[n:], self.margin), diversity_loss_grad(depth[n:], self.margin)
+        else:
+            div = ordered_diversity_loss(depth[n:], self.margin, self.depth_order)
+            g_div = ordered_diversity_loss_grad(depth[n:], self.margin, self.depth_order)
+        actor_loss = awr_loss(pi, a, w) + self.lambda_ap * div
         g_pi = awr_loss_grad(pi, a, w)
-        g_depth = torch.cat([g_pi[:, 2], self.lambda_ap * diversity_loss_grad(depth[n:], self.margin)])
+        g_depth = torch.cat([g_pi[:, 2], self.lambda_ap * g_div])
         self.vn_head.backward(vn_acts, g_pi[:, :2] * (1.0 - vn.square()))
         self.depth_head.backward(d_acts, (g_depth * (1.0 - depth.square())).unsqueeze(-1))
 

@@ -31,7 +31,11 @@ class PolicyConfig:
     ``cutter_radius_mm``; the IQL sees ``reward_scale * r``. Actions are normalised to [-1, 1]
     between ``action_low`` and ``action_high`` ([v_f mm/s, n rpm, a_p mm], the paper's grid).
     ``beta`` is the temperature in w = clip(exp(A / beta), 0, w_max); ``margin`` is m of eq. 12 in
-    normalised depth units.
+    normalised depth units, weighted by ``lambda_ap``. ``diversity`` "ordered" (default) keeps eq. 12's
+    hinge but orders it: regimes sorted by their mean F_rms in the dataset, a harder regime's depth must lie
+    ``margin`` below a softer one's. "symmetric" is eq. 12 as published, which only keeps the depths apart
+    (on the demo dataset the fit leaves cancellous and cortical depths within 0.03 mm, so the sign of their
+    separation, and with it which regime gets the shallow cut, was the seed's: 3 seeds of 4 cut cortex deeper).
 
     One transition spans ``decision_period_s`` (the runtime's decision period, a whole number of
     feature hops) and ``gamma`` discounts per transition (0.9: a horizon of about 1 s). The action of
@@ -60,6 +64,7 @@ class PolicyConfig:
     margin: float = 0.3
     decision_period_s: float = 0.1
     lambda_ap: float = 1.0
+    diversity: str = "ordered"
     w_eff: float = 1.0
     w_safe: float = 1.0
     f_max_n: float = 27.0
@@ -91,6 +96,8 @@ class PolicyConfig:
             raise UsageError(f"expectile_tau must be in (0, 1), got {self.expectile_tau}")
         if not self.beta > 0:
             raise UsageError(f"beta must be > 0, got {self.beta}")
+        if self.diversity not in ("ordered", "symmetric"):
+            raise UsageError(f"diversity must be 'ordered' or 'symmetric', got {self.diversity!r}")
         for name in ("w_safe", "w_eff", "margin", "lambda_ap"):
             if not getattr(self, name) >= 0:
                 raise UsageError(f"{name} must be >= 0, got {getattr(self, name)}")
@@ -167,11 +174,14 @@ def run(config: PolicyConfig, progress: Callable[[dict], None] | None = None) ->
     r = torch.as_tensor(config.reward_scale * r_phys, dtype=torch.float32)
     nxt_t, done_t = torch.as_tensor(nxt), torch.as_tensor(done)
 
+    cluster_f_rms = np.array([f[labels == k].mean() if np.any(labels == k) else 0.0 for k in range(config.clusters)])
+    hardness_order = np.argsort(cluster_f_rms, kind="stable")  # softest regime first
     model = DualHeadIQL(config.clusters, tuple(config.hidden))
     trainer = IQLTrainer(model, gamma=config.gamma, tau=config.expectile_tau, beta=config.beta,
                          w_max=config.w_max, polyak=config.polyak, lr_v=config.lr_value,
                          lr_q=config.lr_critic, lr_pi=config.lr_actor, margin=config.margin,
-                         lambda_ap=config.lambda_ap)
+                         lambda_ap=config.lambda_ap,
+                         depth_order=torch.as_tensor(hardness_order) if config.diversity == "ordered" else None)
     gen = torch.Generator().manual_seed(config.seed)
     curves = {"step": [], "value_loss": [], "critic_loss": [], "actor_loss": []}
     acc = torch.zeros(3)
@@ -209,6 +219,7 @@ def run(config: PolicyConfig, progress: Callable[[dict], None] | None = None) ->
     depth = policy.depth_per_cluster()
     metrics = {"q_improvement_fraction": q_frac, "constant_action": constant,
                "depth_per_cluster_mm": depth.tolist(), "cluster_sizes": np.bincount(labels).tolist(),
+               "cluster_mean_f_rms_n": cluster_f_rms.tolist(), "hardness_order": hardness_order.tolist(),
                "kmeans_inertia": inertia, "classifier_accuracy": clf_acc, "n_transitions": len(b),
                "steps": config.steps, "mean_reward": float(r_phys.mean()), "curves": curves}
     state = {f"classifier.{k}": v for k, v in clf.state_dict().items()}
