@@ -73,7 +73,8 @@ class McapSessionWriter:
     def pump(self) -> None:
         """Write everything queued, in the caller's thread, for a writer started with ``threaded=False``
         (with its thread, the thread writes and this does nothing). A write failure is kept and raised by
-        the next ``add_*`` or by ``finish()``."""
+        the next ``add_*`` or by ``finish()``. Unthreaded, the queue is unbounded (nothing else drains it),
+        so ``add_*`` never blocks and never returns False."""
         if self.threaded:
             return
         while True:
@@ -187,7 +188,7 @@ class McapSessionWriter:
             elif self._last_t_ns - self._last_flush_ns >= self.flush_every_ns:
                 self._mcap.flush()
                 self._last_flush_ns = self._last_t_ns
-        except OSError as exc:
+        except Exception as exc:  # kept, and raised by the next add_* or finish(), never lost in a thread
             self.error = exc
 
     def _handle(self, item) -> None:

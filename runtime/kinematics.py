@@ -114,8 +114,11 @@ def rot_to_quat(r: np.ndarray) -> np.ndarray:
 
 
 def quat_to_rot(q: np.ndarray) -> np.ndarray:
-    """Unit quaternion (qx, qy, qz, qw) -> rotation matrix (3, 3) (normalised first)."""
-    return pin.Quaternion(np.asarray(q, dtype=float)).normalized().toRotationMatrix()
+    """Unit quaternion (qx, qy, qz, qw) -> rotation matrix (3, 3) (normalised first; a zero one is refused)."""
+    quat = pin.Quaternion(np.asarray(q, dtype=float))
+    if not quat.norm() > 1e-12:
+        raise ValueError(f"quaternion {tuple(q)} has no direction (norm {quat.norm():.3g})")
+    return quat.normalized().toRotationMatrix()
 
 
 def hemisphere_consistent(quats: np.ndarray) -> np.ndarray:

@@ -17,7 +17,7 @@ import numpy as np
 from acq.clock import VirtualClock, WallClock
 from acq.devices.base import DeviceError
 from acq.recorder import MCAP_NAME, finalise_session
-from acq.writer import McapSessionWriter
+from acq.writer import McapSessionWriter, WriterError
 from features import FeatureSpec
 from schemas import SOFTWARE_VERSION, Manifest, SessionFormatError
 
@@ -69,13 +69,14 @@ def load_bundles(cfg: TrialConfig, spec: FeatureSpec | None = None) -> Bundles:
 def check_decision_period(policy_config: dict, decision_hz: float, where="the policy bundle") -> None:
     """Refuse a decision rate other than the one the policy's transitions were built for: its Q-values
     and discount describe one decision period, so another period runs a policy it was not trained as.
-    Bundles from before the period was recorded are accepted (they were all trained at 0.1 s)."""
+    Periods are compared in whole nanoseconds, as the loop schedules them. Bundles from before the
+    period was recorded carry none and are accepted as they are."""
     period = policy_config.get("decision_period_s")
-    if period is not None and abs(1.0 / decision_hz - float(period)) > 1e-9:
+    if period is not None and round(1e9 / decision_hz) != round(float(period) * 1e9):
         raise RuntimeUsageError(
-            f"--decision-hz {decision_hz:g} is a decision every {1.0 / decision_hz:g} s, but {where} was trained "
-            f"for one every {float(period):g} s: use --decision-hz {1.0 / float(period):g}, or retrain it with "
-            f"train policy --decision-period {1.0 / decision_hz:g}")
+            f"--decision-hz {decision_hz:.10g} is a decision every {1.0 / decision_hz:.10g} s, but {where} was "
+            f"trained for one every {float(period):.10g} s: use --decision-hz {1.0 / float(period):.10g}, or "
+            f"retrain it with train policy --decision-period {1.0 / decision_hz:.10g}")
 
 
 def make_rig(cfg: TrialConfig, seed: int):
@@ -223,6 +224,12 @@ def run_trial(cfg: TrialConfig, bundles: Bundles, repeat: int, constant: bool, r
     loop = ClosedLoop(cfg, rig, clock, writer, decision, IiwaKinematics(), init, policy_name, reg)
     try:
         rec = loop.run(duration)
+    except BaseException:  # close the session file with its summary, whatever stopped the loop
+        try:
+            writer.finish()
+        except WriterError:
+            pass
+        raise
     finally:
         for dev in rig.devices:
             dev.stop()

@@ -97,8 +97,7 @@ class LeanObserverNet:
             y = y * g + beta
             h = (0.5 * y * (1.0 + erf(y * np.float32(1.0 / math.sqrt(2.0))))).astype(np.float32)
         r = x @ self.res_w + self.res_b
-        gate = np.concatenate([h, r], -1) @ self.gate_w + self.gate_b
-        gate = 1.0 / (1.0 + np.exp(-gate))
+        gate = np.tanh((np.concatenate([h, r], -1) @ self.gate_w + self.gate_b) * 0.5) * 0.5 + 0.5  # sigmoid
         z = gate * h + (1.0 - gate) * r
         n_h = self.hidden
         for w_ih, w_hh, b in self.lstm:

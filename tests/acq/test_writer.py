@@ -19,8 +19,10 @@ def test_unthreaded_writer_writes_only_when_pumped_and_never_blocks_the_producer
     before = {t.name for t in threading.enumerate()}
     w = McapSessionWriter(tmp_path / "raw.mcap", queue_blocks=8, threaded=False).start()
     assert {t.name for t in threading.enumerate()} == before  # no writer thread
-    for i in range(50):  # far more than queue_blocks: a producer with no thread behind it must not wait
-        assert w.add_event(1000 + i, f"e{i}")
+    producer = threading.Thread(target=lambda: [w.add_event(1000 + i, f"e{i}") for i in range(50)])
+    producer.start()  # far more than queue_blocks: a producer with no thread behind it must not wait
+    producer.join(timeout=10)
+    assert not producer.is_alive()
     assert w.messages == 0  # nothing encoded until the loop's slack
     w.pump()
     assert w.messages == 50

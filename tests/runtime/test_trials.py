@@ -239,3 +239,15 @@ def test_a_pitch_command_after_the_path_is_done_never_restarts_it(bundles_dir, b
             dev.stop()
             dev.close()
 
+
+def test_decision_period_check_compares_whole_nanoseconds_and_suggests_a_rate_that_passes():
+    import re
+
+    from runtime.trial import RuntimeUsageError, check_decision_period
+
+    check_decision_period({}, 20.0)  # a bundle that records no period is taken as it is
+    check_decision_period({"decision_period_s": 0.1}, 10.0)
+    with pytest.raises(RuntimeUsageError) as exc:
+        check_decision_period({"decision_period_s": 0.15}, 6.66667)  # 149.999925 ms, not 150 ms
+    suggested = float(re.search(r"use --decision-hz ([0-9.]+)", str(exc.value)).group(1))
+    check_decision_period({"decision_period_s": 0.15}, suggested)

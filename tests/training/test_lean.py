@@ -54,3 +54,21 @@ def test_a_loaded_observer_answers_one_history_with_the_lean_pass(trained_observ
         ref = float(obs.net(torch.from_numpy(obs.normalise(x)[None]))[0, -1]) * obs._t_std + obs._t_mean
     assert obs.predict_latest(x) == pytest.approx(ref, abs=1e-4)
     assert obs.predict_latest(x) == pytest.approx(float(obs.predict_windows(obs.normalise(x)[None])[0]), abs=1e-4)
+
+
+def test_one_belief_through_the_lean_pass_equals_the_batch_pass(trained_observer, synth_dataset, tmp_path):
+    from training.policy.infer import load_policy
+    from training.policy.train import PolicyConfig, run
+
+    out = tmp_path / "policy"
+    run(PolicyConfig(dataset=str(synth_dataset), observer=str(trained_observer[0]), out=str(out), steps=40,
+                     hidden=(32, 32), batch_size=64, classifier_epochs=5, write_report=False))
+    pol = load_policy(out)
+    g = np.random.default_rng(5)
+    dT, f, s = g.uniform(0, 40, 25), g.uniform(0, 40, 25), g.uniform(0.3, 0.9, 25)
+    batch_b, batch_a = pol.belief(dT, f, s), pol.act(pol.belief(dT, f, s))
+    for i in range(25):
+        b = pol.belief(dT[i], f[i], s[i])  # one belief: the decision tick's lean path
+        assert np.allclose(b, batch_b[i], atol=1e-6)
+        assert np.allclose(pol.act(b), batch_a[i], rtol=1e-6, atol=1e-6 * 30000)
+    assert np.ptp(batch_a[:, 0]) > 0  # the actions differ, so agreement is not a constant
