@@ -5,7 +5,8 @@ Stages (each skipped when its output is already there, so a second run only rebu
 1. campaign: the paper's grid (every ``every``-th setting) and random-action runs on the training ribs;
 2. ``features build``: one dataset with IR labels;
 3. ``train observer`` (the training ribs, ``holdout`` left out) and ``train policy``;
-4. trials: learned and constant policy on ribs none of the training data came from, and on a skull;
+4. trials: learned and constant policy on ribs none of the training data came from, and on a skull; on
+   the ribs also the paper's constant (the learned trials' temporal mean action, ``--constant-from``);
 5. ``runtime compare`` and the report (Markdown, PNG figures, HTML) in ``<out>/report``.
 """
 
@@ -18,6 +19,8 @@ import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Callable
+
+PAPER_CONSTANT = "trials_paper_constant"  # constant trials at the learned trials' temporal mean action
 
 
 @dataclass(frozen=True)
@@ -98,6 +101,15 @@ def run(cfg: DemoConfig, say: Callable[[str], None] = print) -> Path:
             for s in run_trials(tc):
                 say(f"    {s['policy']:<8} {specimen:<8} {protocol:<6} completed={s['completed']} "
                     f"max F {s['max_force']:.1f} N, max dT {s['max_dT']:.1f} C, return {s['return']:.0f}")
+    paper = out / PAPER_CONSTANT
+    for specimen in cfg.trial_specimens:  # the paper's baseline: the learned trials' own mean operating point
+        if _trials_done(paper, specimen, "line", True, cfg.trials):
+            continue
+        tc = TrialConfig(policy=pol, observer=obs, out=paper, specimen=specimen, trials=cfg.trials, constant=True,
+                         constant_from=trials, protocol="line", seed=cfg.seed)
+        for s in run_trials(tc):
+            say(f"    constant {specimen:<8} line   (learned trials' mean {_fmt_action(s['constant_action'])}) "
+                f"max F {s['max_force']:.1f} N, max dT {s['max_dT']:.1f} C, return {s['return']:.0f}")
     timings["trials"] = time.monotonic() - t
 
     t = stage("comparison and report")
@@ -176,10 +188,18 @@ def write_report(cfg: DemoConfig, out: Path, timings: dict[str, float]) -> Path:
            f"{_fmt_action(pol_m.get('constant_action'))}.", "",
            "![clusters](figures/policy_clusters.png)", "",
            "## Closed loop on unseen ribs (paper V-A)", ""]
+    paper_summaries = load_summaries(out / PAPER_CONSTANT) if (out / PAPER_CONSTANT).is_dir() else []
+    paper_pairs = pair_trials([s for s in summaries if s["policy"] == "learned"] + paper_summaries)
+    paper_stats = paired_stats(paper_pairs) if paper_pairs else {}
     if stats:
-        md += ["| metric | learned | constant | p (paired t) | pairs |", "|---|---|---|---|---|"]
-        for k, v in stats.items():
-            md.append(f"| {k} | {_num(v['learned'])} | {_num(v['constant'])} | {_num(v['p'])} | {v['n']} |")
+        md += ["Against the bundle's constant (the mean of the policy's actions over its training dataset):", ""]
+        md += _stats_table(stats)
+    if paper_stats:
+        held = sorted({(s["specimen"], _fmt_action(s["constant_action"])) for s in paper_summaries})
+        md += ["", "Against the paper's constant, the temporal mean of the learned trials' own actions on each rib "
+               "(`runtime run --constant --constant-from`), which keeps the same average operating point: "
+               + "; ".join(f"{sp} {a}" for sp, a in held) + ".", ""]
+        md += _stats_table(paper_stats)
     md += [""] + [f"![{p.name}](figures/{p.name})" for p in sorted(figs.glob("traces_*line*.png"))]
     md += ["", "## Skull (paper V-B)", "", "| policy | specimen | completed | dura breach | max F [N] | "
            "max dT [C] | max dT_hat [C] | max bound [C] | cooling dwell [s] | duration [s] | interventions |",
@@ -197,6 +217,12 @@ def write_report(cfg: DemoConfig, out: Path, timings: dict[str, float]) -> Path:
     path.write_text("\n".join(md) + "\n")
     path.with_suffix(".html").write_text(_to_html("\n".join(md)))
     return path
+
+
+def _stats_table(stats: dict) -> list[str]:
+    rows = ["| metric | learned | constant | p (paired t) | pairs |", "|---|---|---|---|---|"]
+    return rows + [f"| {k} | {_num(v['learned'])} | {_num(v['constant'])} | {_num(v['p'])} | {v['n']} |"
+                   for k, v in stats.items()]
 
 
 def _ordinal(k: int) -> str:

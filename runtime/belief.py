@@ -43,13 +43,16 @@ class DecisionLoop:
     constant : bool
         Act with ``policy.constant_action`` (the paper's constant baseline) instead of the actor; the
         belief is still computed and logged.
+    constant_action : (3,) or None
+        With ``constant``, this action instead of the bundle's (e.g. a learned trial's temporal mean).
     action_range : ((3,), (3,))
         Lowest and highest acceptable action [v_f mm/s, n rpm, a_p mm]; outside -> fault.
     """
 
     def __init__(self, spec: FeatureSpec, observer, policy, constant: bool = False,
-                 action_range=((0.2, 5000.0, 0.1), (8.0, 40000.0, 2.0))) -> None:
+                 action_range=((0.2, 5000.0, 0.1), (8.0, 40000.0, 2.0)), constant_action=None) -> None:
         self.spec, self.observer, self.policy, self.constant = spec, observer, policy, constant
+        self.constant_action = tuple(float(x) for x in (constant_action or policy.constant_action))
         self.extractor = StreamingExtractor(spec)
         cols = list(spec.columns)
         missing = [c for c in observer.input_columns if c not in cols]
@@ -114,7 +117,7 @@ class DecisionLoop:
         except ValueError as exc:
             return Decision(t_ns, dT_hat, f, s, (), (math.nan,) * 3, False, f"belief: {exc}")
         p = tuple(float(x) for x in b[3:])
-        a = tuple(float(x) for x in (self.policy.constant_action if self.constant else self.policy.act(b)))
+        a = self.constant_action if self.constant else tuple(float(x) for x in self.policy.act(b))
         arr = np.asarray(a)
         if not np.all(np.isfinite(arr)):
             return Decision(t_ns, dT_hat, f, s, p, a, False, "policy output is not finite")

@@ -41,6 +41,9 @@ def main():
 @click.option("--out", type=click.Path(path_type=Path), default=Path("data/trials"), show_default=True)
 @click.option("--constant", is_flag=True,
               help="Run the policy bundle's constant baseline (its temporal mean action) instead of the policy.")
+@click.option("--constant-from", type=click.Path(path_type=Path), default=None,
+              help="With --constant: hold the temporal mean action of the learned trials of this specimen in "
+                   "this folder instead (the paper's baseline: the policy's own mean operating point).")
 @click.option("--protocol", type=click.Choice(["line", "spiral"]), default="line", show_default=True)
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
 @click.option("--servo-hz", type=float, default=100.0, show_default=True)
@@ -49,8 +52,8 @@ def main():
 @click.option("--max-duration", type=float, default=None, help="Time limit per trial [s].")
 @click.option("--realtime", is_flag=True, help="Run on the wall clock instead of the virtual clock.")
 @click.option("--overwrite", is_flag=True, help="Replace existing trial folders.")
-def run(rig, registration, specimen, policy_path, observer_path, trials, out, constant, protocol, seed, servo_hz, decision_hz,
-        max_duration, realtime, overwrite):
+def run(rig, registration, specimen, policy_path, observer_path, trials, out, constant, constant_from, protocol, seed,
+        servo_hz, decision_hz, max_duration, realtime, overwrite):
     """Run closed-loop trials; each is a session folder with summary.json.
 
     \b
@@ -59,6 +62,7 @@ def run(rig, registration, specimen, policy_path, observer_path, trials, out, co
           --trials 3 --out data/trials
       runtime run --specimen rib-02 --policy models/policy --observer models/observer --trials 3 \\
           --out data/trials --constant
+      runtime run --specimen rib-02 --trials 3 --constant --constant-from data/trials --out data/trials-paper
       runtime run --specimen skull-a --protocol spiral --trials 1 --out data/trials
       runtime run --rig data/rigs/paper.toml --registration rib-07.toml --specimen rib-07 --trials 1
     """
@@ -69,7 +73,7 @@ def run(rig, registration, specimen, policy_path, observer_path, trials, out, co
         cfg = TrialConfig(policy=policy_path, observer=observer_path, out=out, specimen=specimen, rig=rig,
                           trials=trials, constant=constant, protocol=protocol, seed=seed, decision_hz=decision_hz,
                           servo=ServoConfig(rate_hz=servo_hz), max_duration_s=max_duration, realtime=realtime,
-                          overwrite=overwrite, registration=registration)
+                          overwrite=overwrite, registration=registration, constant_from=constant_from)
     except ValueError as exc:
         raise _Fail(str(exc), 2) from None
     for p, name in ((policy_path, "--policy"), (observer_path, "--observer")):
@@ -91,19 +95,27 @@ def run(rig, registration, specimen, policy_path, observer_path, trials, out, co
 
 @main.command()
 @click.argument("trials_dir", type=click.Path(path_type=Path))
+@click.option("--constant-dir", type=click.Path(path_type=Path), default=None,
+              help="Take the constant trials from this folder (e.g. a --constant-from run) and the learned ones "
+                   "from TRIALS_DIR; figures go here.")
 @click.option("--json", "as_json", is_flag=True, help="Print {metric: {learned, constant, p, n}} as JSON.")
 @click.option("--figures/--no-figures", default=True, show_default=True, help="Write PNG figures into TRIALS_DIR.")
-def compare(trials_dir, as_json, figures):
+def compare(trials_dir, constant_dir, as_json, figures):
     """Pair learned and constant trials in TRIALS_DIR and print paired t-tests.
 
     \b
-    Example:
+    Examples:
       runtime compare data/trials --json
+      runtime compare data/trials --constant-dir data/trials-paper   # learned here, constant there
     """
     from .compare import format_table, load_summaries, pair_trials, paired_stats
 
     try:
-        pairs = pair_trials(load_summaries(trials_dir))
+        summaries = load_summaries(trials_dir)
+        if constant_dir is not None:
+            summaries = [s for s in summaries if s["policy"] == "learned"] + [
+                s for s in load_summaries(constant_dir) if s["policy"] == "constant"]
+        pairs = pair_trials(summaries)
     except (FileNotFoundError, json.JSONDecodeError, KeyError) as exc:
         raise _Fail(f"cannot read trials: {exc}", 1) from None
     if not pairs:
@@ -113,7 +125,7 @@ def compare(trials_dir, as_json, figures):
     if figures:
         from .figures import write_figures
 
-        fig_dir = write_figures(pairs, Path(trials_dir) / "figures")
+        fig_dir = write_figures(pairs, Path(constant_dir or trials_dir) / "figures")
         if not as_json:
             click.echo(f"figures in {fig_dir}")
 

@@ -101,7 +101,9 @@ class TrialConfig:
 
     ``rig`` is ``"twin"`` or the path of a rig file (every device a real backend; the loop then runs on
     the wall clock); ``registration`` is the specimen registration file (needed with a rig file; on the
-    twin the plant's geometry is used when it is None)."""
+    twin the plant's geometry is used when it is None). ``constant_from``, with ``constant``: a folder of
+    learned trials whose temporal mean action (this specimen and protocol) replaces the bundle's
+    constant, as the paper defines the baseline (:mod:`runtime.baseline`)."""
 
     policy: Path
     observer: Path
@@ -121,8 +123,11 @@ class TrialConfig:
     initial_action: tuple[float, float, float] | None = None
     depth_deadband_mm: float = 0.1
     registration: Path | None = None
+    constant_from: Path | None = None
 
     def __post_init__(self):
+        if self.constant_from is not None and not self.constant:
+            raise ValueError("constant_from (--constant-from) needs constant (--constant)")
         if self.protocol not in ("line", "spiral"):
             raise ValueError(f"protocol must be 'line' or 'spiral', got {self.protocol!r}")
         if self.trials < 1:
@@ -134,6 +139,6 @@ class TrialConfig:
 
     def to_dict(self) -> dict:
         d = asdict(self)
-        for k in ("policy", "observer", "out", "registration"):
+        for k in ("policy", "observer", "out", "registration", "constant_from"):
             d[k] = None if d[k] is None else str(d[k])
         return d

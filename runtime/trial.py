@@ -21,6 +21,7 @@ from acq.writer import McapSessionWriter, WriterError
 from features import FeatureSpec
 from schemas import SOFTWARE_VERSION, Manifest, SessionFormatError
 
+from .baseline import BaselineError, temporal_mean_action
 from .belief import DecisionLoop
 from .config import TrialConfig
 from .kinematics import IiwaKinematics
@@ -163,10 +164,12 @@ def ir_label_max_dT(folder: Path, spec: FeatureSpec, dT_max_c: float, hop_s: flo
 
 
 def run_trial(cfg: TrialConfig, bundles: Bundles, repeat: int, constant: bool, rig=None,
-              wrap=None) -> dict:
+              wrap=None, constant_action=None, constant_source: str = "bundle") -> dict:
     """One trial -> its summary dict (also written to ``<session>/summary.json``).
 
     ``wrap(rig, decision_loop)`` may replace devices or models before the start (fault injection).
+    With ``constant``, ``constant_action`` (v_f, n, a_p) replaces the bundle's constant baseline and
+    ``constant_source`` says where it came from (both land in the summary).
     """
     seed = cfg.seed + repeat
     policy_name = "constant" if constant else "learned"
@@ -186,10 +189,11 @@ def run_trial(cfg: TrialConfig, bundles: Bundles, repeat: int, constant: bool, r
     folder.mkdir(parents=True)
     clock = WallClock() if cfg.realtime or rig.needs_wall_clock else VirtualClock()
     pol = bundles.policy
-    decision = DecisionLoop(bundles.spec, bundles.observer, pol, constant=constant)
+    decision = DecisionLoop(bundles.spec, bundles.observer, pol, constant=constant,
+                            constant_action=constant_action if constant else None)
     if wrap is not None:
         wrap(rig, decision)
-    init = tuple(cfg.initial_action or pol.constant_action)
+    init = tuple(cfg.initial_action or (decision.constant_action if constant else pol.constant_action))
     t0 = clock.now_ns()
     duration = cfg.max_duration_s or default_duration_s(reg, init[0])
     manifest = Manifest(
@@ -261,18 +265,29 @@ def run_trial(cfg: TrialConfig, bundles: Bundles, repeat: int, constant: bool, r
                "cooling_dwell_s": loop.safety.cooling_dwell_s(rec.t_end_ns),
                "timing": {"clock": clock.describe()["kind"], "servo_hz": cfg.servo.rate_hz, **rec.timing()},
                "session": sid}
+    if constant:
+        summary["constant_action"] = dict(zip(("v_f", "n", "a_p"), decision.constant_action))
+        summary["constant_source"] = constant_source
     (folder / SUMMARY).write_text(json.dumps(summary, indent=2))
     return summary
 
 
 def run(cfg: TrialConfig, progress=None) -> list[dict]:
     """All trials of ``cfg``: ``trials`` repeats of the learned policy, or with ``constant`` of the
-    bundle's constant baseline (repeat k uses seed ``cfg.seed + k`` either way, so the two pair)."""
+    bundle's constant baseline, or with ``constant_from`` too of the learned trials' temporal mean action
+    (repeat k uses seed ``cfg.seed + k`` either way, so the two pair)."""
     bundles = load_bundles(cfg)
+    action, source = None, "bundle"
+    if cfg.constant and cfg.constant_from is not None:
+        try:
+            action, sessions = temporal_mean_action(cfg.constant_from, cfg.specimen, cfg.protocol)
+        except BaselineError as exc:
+            raise RuntimeDataError(str(exc)) from None
+        source = f"temporal mean of {len(sessions)} learned trial(s) in {cfg.constant_from}: {', '.join(sessions)}"
     out = []
     for k in range(cfg.trials):
         for constant in (cfg.constant,):
-            s = run_trial(cfg, bundles, k, constant)
+            s = run_trial(cfg, bundles, k, constant, constant_action=action, constant_source=source)
             out.append(s)
             if progress:
                 progress(s)

@@ -19,6 +19,7 @@ def test_tiny_demo_runs_every_stage_and_writes_the_report(tmp_path):
     for heading in ("## Data", "## Temperature observer", "## Policy", "## Closed loop on unseen ribs"):
         assert heading in text
     assert "held-out rib-02" in text and "| max_force |" in text and "Thermal bound" in text
+    assert text.count("| max_force |") == 2 and "Against the paper's constant" in text  # both baselines
     for img in [ln[ln.index("(") + 1:-1] for ln in text.splitlines() if ln.startswith("![")]:
         assert (report.parent / img).is_file(), img
     html = report.with_suffix(".html").read_text()

@@ -251,3 +251,37 @@ def test_decision_period_check_compares_whole_nanoseconds_and_suggests_a_rate_th
         check_decision_period({"decision_period_s": 0.15}, 6.66667)  # 149.999925 ms, not 150 ms
     suggested = float(re.search(r"use --decision-hz ([0-9.]+)", str(exc.value)).group(1))
     check_decision_period({"decision_period_s": 0.15}, suggested)
+
+
+def test_constant_from_learned_trials_holds_their_temporal_mean(bundles_dir, tmp_path):
+    from runtime.cli import main
+
+    obs, pol = bundles_dir
+    runner = CliRunner()
+    common = ["run", "--policy", str(pol), "--observer", str(obs), "--trials", "2", "--max-duration", "5"]
+    learned, paper = tmp_path / "learned", tmp_path / "paper"
+    r = runner.invoke(main, common + ["--out", str(paper), "--constant", "--constant-from", str(learned)])
+    assert r.exit_code == 1 and "is not a folder of trials" in r.output
+    learned.mkdir()
+    r = runner.invoke(main, common + ["--out", str(paper), "--constant", "--constant-from", str(learned)])
+    assert r.exit_code == 1 and "no learned line trial of rib-02" in r.output  # nothing to take the mean of yet
+    r = runner.invoke(main, common + ["--out", str(paper), "--constant-from", str(learned)])
+    assert r.exit_code == 2 and "needs constant" in r.output
+    assert runner.invoke(main, common + ["--out", str(learned)]).exit_code == 0
+    acts = []
+    for f in sorted(learned.iterdir()):
+        ev = pl.read_parquet(f / "events.parquet").filter(pl.col("kind") == "action")
+        acts += [(d["v_f"], d["n"], d["a_p"]) for d in map(json.loads, ev["detail"]) if d["source"] == "learned"]
+    want = np.mean(acts, axis=0)
+    r = runner.invoke(main, common + ["--out", str(paper), "--constant", "--constant-from", str(learned)])
+    assert r.exit_code == 0, r.output
+    for f in sorted(paper.glob("*_constant_*")):
+        s = json.loads((f / "summary.json").read_text())
+        got = [s["constant_action"][k] for k in ("v_f", "n", "a_p")]
+        assert np.allclose(got, want, rtol=1e-12) and "2 learned trial(s)" in s["constant_source"]
+        ev = pl.read_parquet(f / "events.parquet").filter(pl.col("kind") == "action")
+        held = {(d["v_f"], d["n"], d["a_p"]) for d in map(json.loads, ev["detail"])}
+        assert held == {tuple(got)}  # the whole trial, from its first command, holds that one action
+    r = runner.invoke(main, ["compare", str(learned), "--constant-dir", str(paper), "--json", "--no-figures"])
+    assert r.exit_code == 0, r.output
+    assert json.loads(r.output)["max_force"]["n"] == 2
