@@ -4,8 +4,9 @@ twin closed-loop speed as a multiple of real time. Targets: decision p99 < 5 ms,
 With ``--served``, also one wall-clock trial through the four real protocols (``ServedTwin``: nidaqmx
 gRPC, ADS, DDS, image sequence): how late the 100 Hz servo ticks start, and the decision compute there.
 
-The percentiles pool ``--trials`` trials (seeds 0..N-1, default 3: about 330 decision and 3,300 servo ticks
-on a rib), so the p99 rests on a few dozen ticks rather than one or two.
+The percentiles pool ``--trials`` trials (seeds 0..N-1, default 3: about 300 decision and 3,000 servo ticks
+on a rib), so the p99 rests on a few dozen ticks rather than one or two. Each seed runs twice, side by
+side: with the lean NumPy passes the runtime uses, and with the same networks through PyTorch per tick.
 
 Usage: python bench/runtime.py --policy models/policy --observer models/observer [--specimen rib-02]
        [--trials 3] [--served]
@@ -28,6 +29,18 @@ sys.path[:] = [_ROOT] + [p for p in sys.path if Path(p or ".").resolve() != Path
 from runtime.config import TrialConfig  # noqa: E402
 from runtime.loop import ClosedLoop  # noqa: E402
 from runtime.trial import load_bundles, run_trial  # noqa: E402
+from training.dataset import pad_history  # noqa: E402
+
+
+def pytorch_per_tick(b) -> None:
+    """Route one bundle pair's decision-tick networks through PyTorch (their batch path) instead of the
+    lean NumPy passes, for the side-by-side comparison."""
+    obs, pol = b.observer, b.policy
+    probs, act = pol.probabilities, pol.act
+    obs.predict_latest = lambda h: float(obs.predict_windows(
+        obs.normalise(pad_history(np.asarray(h, dtype=np.float64), obs.history))[None])[0])
+    pol.probabilities = lambda f, s: probs(np.atleast_1d(f), np.atleast_1d(s))[0]
+    pol.act = lambda belief: tuple(float(x) for x in act(np.asarray(belief, dtype=np.float64)[None])[0])
 
 
 def main() -> None:
@@ -35,57 +48,70 @@ def main() -> None:
     ap.add_argument("--policy", type=Path, default=Path("models/policy"))
     ap.add_argument("--observer", type=Path, default=Path("models/observer"))
     ap.add_argument("--specimen", default="rib-02")
-    ap.add_argument("--trials", type=int, default=3, help="trials pooled for the percentiles")
+    ap.add_argument("--trials", type=int, default=3, help="trials per mode, pooled for the percentiles")
     ap.add_argument("--served", action="store_true", help="also a wall-clock trial through the real protocols")
     a = ap.parse_args()
-    times = {"decision": [], "servo": []}
+    modes = ("lean", "pytorch")
+    times = {m: {"decision": [], "servo": []} for m in modes}
+    speed = {m: [0.0, 0.0] for m in modes}  # trial s, wall s
+    cur = {"mode": "lean"}
     orig_d, orig_s = ClosedLoop.decision_tick, ClosedLoop.servo_tick
 
     def dec(self, t):
         t0 = time.perf_counter()
         orig_d(self, t)
-        times["decision"].append(time.perf_counter() - t0)
+        times[cur["mode"]]["decision"].append(time.perf_counter() - t0)
 
     def srv(self, t, dt):
         t0 = time.perf_counter()
         r = orig_s(self, t, dt)
-        times["servo"].append(time.perf_counter() - t0)
+        times[cur["mode"]]["servo"].append(time.perf_counter() - t0)
         return r
 
     ClosedLoop.decision_tick, ClosedLoop.servo_tick = dec, srv
     histories = []
     with tempfile.TemporaryDirectory() as tmp:
-        cfg = TrialConfig(policy=a.policy, observer=a.observer, out=Path(tmp), specimen=a.specimen)
-        b = load_bundles(cfg)
-        predict = b.observer.predict_latest
+        cfgs = {m: TrialConfig(policy=a.policy, observer=a.observer, out=Path(tmp) / m, specimen=a.specimen)
+                for m in modes}
+        bundles = {m: load_bundles(cfgs[m]) for m in modes}
+        pytorch_per_tick(bundles["pytorch"])
+        lean_obs = bundles["lean"].observer
+        predict = lean_obs.predict_latest
 
         def observed(h):
             histories.append(np.array(h))
             return predict(h)
 
-        b.observer.predict_latest = observed
-        wall = trial_s = 0.0
-        for seed in range(a.trials):
-            t0 = time.perf_counter()
-            s = run_trial(cfg, b, seed, constant=False)
-            wall += time.perf_counter() - t0
-            trial_s += s["duration_s"]
-        b.observer.predict_latest = predict
-    for k, v in times.items():
-        ms = np.array(v) * 1e3
-        print(f"{k:9s} tick: p50 {np.percentile(ms, 50):.3f} ms  p99 {np.percentile(ms, 99):.3f} ms  (n={len(ms)})")
-    # the same observer calls replayed alone: the model's own cost, without the twin and writer beside it
+        lean_obs.predict_latest = observed
+        for seed in range(a.trials):  # the two modes alternate, so the machine's drift hits both alike
+            for m in modes:
+                cur["mode"] = m
+                t0 = time.perf_counter()
+                s = run_trial(cfgs[m], bundles[m], seed, constant=False)
+                speed[m][1] += time.perf_counter() - t0
+                speed[m][0] += s["duration_s"]
+        lean_obs.predict_latest = predict
+    ClosedLoop.decision_tick, ClosedLoop.servo_tick = orig_d, orig_s
+    targets = {"decision": 5.0, "servo": 0.5}
+    pct = {m: {k: np.percentile(np.array(v) * 1e3, [50, 99]) for k, v in times[m].items()} for m in modes}
+    for k in ("decision", "servo"):
+        lp, tp = pct["lean"][k], pct["pytorch"][k]
+        print(f"{k:9s} tick: p50 {lp[0]:.3f} ms  p99 {lp[1]:.3f} ms  (n={len(times['lean'][k])}; p99 / target "
+              f"{targets[k]:g} ms = {lp[1] / targets[k]:.2f}) | with PyTorch per tick: p50 {tp[0]:.3f} ms  p99 "
+              f"{tp[1]:.3f} ms (lean / PyTorch p99 = {lp[1] / tp[1]:.2f})")
+    # the lean trial's observer calls replayed alone: the pass's own cost, without the twin beside it
     alone = []
     for h in histories:
         t0 = time.perf_counter()
         predict(h)
         alone.append(time.perf_counter() - t0)
     ms = np.array(alone) * 1e3
-    print(f"observer alone (the trial's {len(ms)} histories replayed): p50 {np.percentile(ms, 50):.3f} ms  "
-          f"p99 {np.percentile(ms, 99):.3f} ms")
-    print(f"closed loop: {trial_s:.1f} s of trial in {wall:.1f} s wall = {trial_s / wall:.2f}x real time "
-          "(including twin, recording and finalising)")
-    ClosedLoop.decision_tick, ClosedLoop.servo_tick = orig_d, orig_s
+    print(f"observer alone (the trials' {len(ms)} histories replayed back to back): p50 "
+          f"{np.percentile(ms, 50):.3f} ms  p99 {np.percentile(ms, 99):.3f} ms")
+    for m in modes:
+        trial_s, wall = speed[m]
+        print(f"closed loop ({m}): {trial_s:.1f} s of trial in {wall:.1f} s wall = {trial_s / wall:.2f}x real time "
+              "(including twin, recording and finalising)")
     if a.served:
         served(a)
 
