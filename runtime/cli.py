@@ -122,6 +122,9 @@ def compare(trials_dir, constant_dir, as_json, figures):
         raise _Fail(f"no learned/constant pairs under {trials_dir}", 1)
     res = paired_stats(pairs)
     click.echo(json.dumps(res, indent=2) if as_json else format_table(res))
+    if not as_json:
+        sources = sorted({c.get("constant_source", "bundle") for _, c in pairs})
+        click.echo("constant: " + "; ".join("the policy bundle's" if s == "bundle" else s for s in sources))
     if figures:
         from .figures import write_figures
 

@@ -83,7 +83,9 @@ def policy_report(folder: Path, metrics: dict, curves: dict, oc: np.ndarray, lab
     ax.plot(lim, lim, "k--", lw=1)
     ax.set(xlabel="min Q(b, a_behaviour)", ylabel="min Q(b, pi(b))", title="Offline policy evaluation")
     _save(fig, folder / "q_values.png")
-    depth = ", ".join(f"cluster {k}: {v:.3f} mm" for k, v in enumerate(metrics["depth_per_cluster_mm"]))
+    f_mean = metrics.get("cluster_mean_f_rms_n") or [None] * len(metrics["depth_per_cluster_mm"])
+    depth = ", ".join(f"cluster {k}: {v:.3f} mm" + ("" if f is None else f" (mean F_rms {f:.1f} N)")
+                      for k, (v, f) in enumerate(zip(metrics["depth_per_cluster_mm"], f_mean)))
     c = metrics["constant_action"]
     lines = ["# Policy report", "",
              (f"- q_improvement_fraction: {metrics['q_improvement_fraction']:.3f} "

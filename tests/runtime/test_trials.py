@@ -285,3 +285,5 @@ def test_constant_from_learned_trials_holds_their_temporal_mean(bundles_dir, tmp
     r = runner.invoke(main, ["compare", str(learned), "--constant-dir", str(paper), "--json", "--no-figures"])
     assert r.exit_code == 0, r.output
     assert json.loads(r.output)["max_force"]["n"] == 2
+    r = runner.invoke(main, ["compare", str(learned), "--constant-dir", str(paper), "--no-figures"])
+    assert r.exit_code == 0 and "constant: temporal mean of 2 learned trial(s)" in r.output
