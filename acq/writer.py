@@ -5,9 +5,10 @@ enqueue, ``finish()`` drains the queue and writes the summary. It is a context m
 left to ``__del__``. Chunks are zstd-compressed and closed at least every ``flush_every_s`` of session
 time, so a killed recorder leaves a file that ``acq recover`` reads up to about that much before the end.
 
-A real-time loop in the same process starts the writer with ``threaded=False`` and calls ``pump()`` in
-the slack after its ticks: encoding and chunk compression then never run beside a tick. (With the thread,
-the twin's rib trial on 2 cores had servo-tick p99 0.72 ms; pumped in the slack, 0.39 ms.)
+A loop on a virtual clock (no idle time) starts the writer with ``threaded=False`` and calls ``pump()``
+after its ticks: encoding and chunk compression then never run beside a tick. (With the thread, the
+twin's rib trial on 2 cores had servo-tick p99 0.72 ms; pumped, 0.39 ms.) On a wall clock the thread is
+the better choice: it works while the loop sleeps.
 """
 
 from __future__ import annotations

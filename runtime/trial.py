@@ -204,7 +204,10 @@ def run_trial(cfg: TrialConfig, bundles: Bundles, repeat: int, constant: bool, r
         clock=clock.describe(), software={"name": "rl-macro", "version": SOFTWARE_VERSION, "config": cfg.to_dict()},
         seed=seed, start_ns=t0)
     manifest.save(folder)
-    writer = McapSessionWriter(folder / MCAP_NAME, threaded=False)  # the loop pumps it between ticks
+    # virtual clock: no idle time, so the loop pumps the writer after its ticks and nothing runs beside one;
+    # wall clock: the writer's thread works while the loop sleeps (served rib trial, servo-tick lateness
+    # p99 1.6-4.2 ms with the thread against 4.4-5.9 ms pumped)
+    writer = McapSessionWriter(folder / MCAP_NAME, threaded=isinstance(clock, WallClock))
     writer.start()
     started = []
     try:
