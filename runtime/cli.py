@@ -98,15 +98,18 @@ def run(rig, registration, specimen, policy_path, observer_path, trials, out, co
 @click.option("--constant-dir", type=click.Path(path_type=Path), default=None,
               help="Take the constant trials from this folder (e.g. a --constant-from run) and the learned ones "
                    "from TRIALS_DIR; figures go here.")
+@click.option("--protocol", type=click.Choice(["line", "spiral"]), default=None,
+              help="Only pairs of this protocol (default: all; the statistics then pool ribs and skulls).")
 @click.option("--json", "as_json", is_flag=True, help="Print {metric: {learned, constant, p, n}} as JSON.")
 @click.option("--figures/--no-figures", default=True, show_default=True, help="Write PNG figures into TRIALS_DIR.")
-def compare(trials_dir, constant_dir, as_json, figures):
+def compare(trials_dir, constant_dir, protocol, as_json, figures):
     """Pair learned and constant trials in TRIALS_DIR and print paired t-tests.
 
     \b
     Examples:
       runtime compare data/trials --json
       runtime compare data/trials --constant-dir data/trials-paper   # learned here, constant there
+      runtime compare data/trials --protocol line                     # the ribs only
     """
     from .compare import format_table, load_summaries, pair_trials, paired_stats
 
@@ -116,13 +119,19 @@ def compare(trials_dir, constant_dir, as_json, figures):
             summaries = [s for s in summaries if s["policy"] == "learned"] + [
                 s for s in load_summaries(constant_dir) if s["policy"] == "constant"]
         pairs = pair_trials(summaries)
+        if protocol is not None:
+            pairs = [p for p in pairs if p[0]["protocol"] == protocol]
     except (FileNotFoundError, json.JSONDecodeError, KeyError) as exc:
         raise _Fail(f"cannot read trials: {exc}", 1) from None
     if not pairs:
-        raise _Fail(f"no learned/constant pairs under {trials_dir}", 1)
+        where = f"{trials_dir}" + (f" (protocol {protocol})" if protocol else "")
+        raise _Fail(f"no learned/constant pairs under {where}", 1)
     res = paired_stats(pairs)
     click.echo(json.dumps(res, indent=2) if as_json else format_table(res))
     if not as_json:
+        kinds = sorted({lp["protocol"] for lp, _ in pairs})
+        if len(kinds) > 1:
+            click.echo(f"note: these statistics pool {' and '.join(kinds)} pairs; --protocol keeps one")
         sources = sorted({c.get("constant_source", "bundle") for _, c in pairs})
         click.echo("constant: " + "; ".join("the policy bundle's" if s == "bundle" else s for s in sources))
     if figures:

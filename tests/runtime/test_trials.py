@@ -287,3 +287,6 @@ def test_constant_from_learned_trials_holds_their_temporal_mean(bundles_dir, tmp
     assert json.loads(r.output)["max_force"]["n"] == 2
     r = runner.invoke(main, ["compare", str(learned), "--constant-dir", str(paper), "--no-figures"])
     assert r.exit_code == 0 and "constant: temporal mean of 2 learned trial(s)" in r.output
+    assert "pool" not in r.output  # one protocol: nothing pooled
+    r = runner.invoke(main, ["compare", str(learned), "--constant-dir", str(paper), "--protocol", "spiral"])
+    assert r.exit_code == 1 and "no learned/constant pairs" in r.output
