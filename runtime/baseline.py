@@ -17,7 +17,7 @@ import numpy as np
 
 from schemas import open_session
 
-SUMMARY = "summary.json"
+from .summary import load_summaries
 
 
 class BaselineError(RuntimeError):
@@ -29,11 +29,8 @@ def learned_trials(trials_dir: str | Path, specimen: str, protocol: str) -> list
     root = Path(trials_dir)
     if not root.is_dir():
         raise BaselineError(f"{root} is not a folder of trials")
-    found = []
-    for p in sorted(root.glob(f"*/{SUMMARY}")):
-        s = json.loads(p.read_text())
-        if s.get("policy") == "learned" and s.get("specimen") == specimen and s.get("protocol") == protocol:
-            found.append((int(s.get("repeat", 0)), p.parent))
+    found = [(int(s.get("repeat", 0)), Path(s["_folder"])) for s in load_summaries(root)
+             if s.get("policy") == "learned" and s.get("specimen") == specimen and s.get("protocol") == protocol]
     return [f for _, f in sorted(found)]
 
 

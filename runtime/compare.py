@@ -2,30 +2,15 @@
 
 from __future__ import annotations
 
-import json
 import math
-from pathlib import Path
 
 import numpy as np
 from scipy import stats
 
-from .trial import SUMMARY
+from .summary import load_summaries  # noqa: F401  (part of this module's interface)
 
 METRICS = ("max_force", "max_dT", "time_over_force_s", "time_over_dT_s", "penalty_activations", "return",
            "duration_s")
-
-
-def load_summaries(root: Path) -> list[dict]:
-    """Every ``summary.json`` directly under ``root`` (one per trial folder), sorted by folder name."""
-    root = Path(root)
-    if not root.is_dir():
-        raise FileNotFoundError(f"{root} is not a folder")
-    out = []
-    for p in sorted(root.glob(f"*/{SUMMARY}")):
-        s = json.loads(p.read_text())
-        s["_folder"] = str(p.parent)
-        out.append(s)
-    return out
 
 
 def pair_trials(summaries: list[dict]) -> list[tuple[dict, dict]]:

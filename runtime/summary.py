@@ -2,9 +2,27 @@
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import numpy as np
 
 from .belief import Decision
+
+SUMMARY = "summary.json"
+
+
+def load_summaries(root: Path) -> list[dict]:
+    """Every ``summary.json`` directly under ``root`` (one per trial folder), sorted by folder name."""
+    root = Path(root)
+    if not root.is_dir():
+        raise FileNotFoundError(f"{root} is not a folder")
+    out = []
+    for p in sorted(root.glob(f"*/{SUMMARY}")):
+        s = json.loads(p.read_text())
+        s["_folder"] = str(p.parent)
+        out.append(s)
+    return out
 
 
 def trial_metrics(decisions: list[Decision], window_f_rms: np.ndarray, hop_s: float, dT_true: np.ndarray | None,

@@ -27,9 +27,7 @@ from .config import TrialConfig
 from .kinematics import IiwaKinematics
 from .loop import ClosedLoop
 from .registration import RegistrationError, SpecimenRegistration, load_registration
-from .summary import trial_metrics
-
-SUMMARY = "summary.json"
+from .summary import SUMMARY, trial_metrics
 
 
 class RuntimeUsageError(ValueError):
