@@ -1,7 +1,7 @@
 """Process-wide PyTorch settings, scoped: each context manager restores what it found.
 
-Library code never sets a thread count or a determinism flag for the whole process; a trainer or the
-runtime wraps its work in these instead, and entry points may set what they like.
+Library code never sets a thread count, a determinism flag or the random seed for the whole process;
+a trainer or the runtime wraps its work in these instead, and entry points may set what they like.
 """
 
 from __future__ import annotations
@@ -11,8 +11,11 @@ from typing import Iterator
 
 
 @contextmanager
-def torch_threads(n: int) -> Iterator[None]:
+def torch_threads(n: int | None) -> Iterator[None]:
     """Run the block with ``torch.set_num_threads(n)`` (at least 1), then restore the previous count.
+
+    ``n=None`` runs the block with the process's count as it is (a config that leaves the choice to its
+    caller).
 
     >>> import torch
     >>> before = torch.get_num_threads()
@@ -24,6 +27,9 @@ def torch_threads(n: int) -> Iterator[None]:
     """
     import torch
 
+    if n is None:
+        yield
+        return
     before = torch.get_num_threads()
     torch.set_num_threads(max(1, int(n)))
     try:
@@ -53,3 +59,27 @@ def deterministic_torch(enabled: bool = True) -> Iterator[None]:
         yield
     finally:
         torch.use_deterministic_algorithms(before, warn_only=warn_only)
+
+
+@contextmanager
+def seeded_torch(seed: int) -> Iterator[None]:
+    """Run the block with PyTorch's CPU generator seeded with ``seed``, then restore its previous state.
+
+    Inside the block the draws are those after ``torch.manual_seed(seed)``; outside it, the process's
+    generator carries on as if the block had drawn nothing.
+
+    >>> import torch
+    >>> before = torch.random.get_rng_state()
+    >>> with seeded_torch(0):
+    ...     a = torch.rand(2)
+    >>> with seeded_torch(0):
+    ...     torch.equal(torch.rand(2), a)
+    True
+    >>> torch.equal(torch.random.get_rng_state(), before)
+    True
+    """
+    import torch
+
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        yield

@@ -22,7 +22,7 @@ from training.policy.iql import (
     ordered_diversity_loss,
     ordered_diversity_loss_grad,
 )
-from training.policy.optim import FlatAdam, flatten_parameters
+from training.policy.optim import flat_adam, flatten_parameters
 
 torch.set_default_dtype(torch.float32)
 
@@ -125,25 +125,30 @@ def test_iql_step_gradients_and_losses_equal_autograd(depth_order):
         assert torch.allclose(p, want, atol=1e-12)
 
 
-@pytest.mark.parametrize("fused", [True, False])
-def test_flat_adam_matches_torch_adam(fused):
+def test_flat_adam_matches_per_parameter_torch_adam():
     torch.manual_seed(0)
-    net = nn.Linear(6, 4)
-    ref = copy.deepcopy(net)
-    flat, grad = flatten_parameters(list(net.parameters()))
-    opt = FlatAdam([(flat, grad, 1e-2)])
-    opt._fused = fused and opt._fused
-    ref_opt = torch.optim.Adam(ref.parameters(), lr=1e-2)
+    nets = [nn.Linear(6, 4), nn.Linear(4, 2)]
+    refs = copy.deepcopy(nets)
+    flats = [flatten_parameters(list(n.parameters())) for n in nets]
+    opt = flat_adam([(flats[0][0], 1e-2), (flats[1][0], 3e-3)])
+    ref_opt = torch.optim.Adam([{"params": refs[0].parameters(), "lr": 1e-2},
+                                {"params": refs[1].parameters(), "lr": 3e-3}], foreach=False)
+    start = [p.detach().clone() for n in nets for p in n.parameters()]
     x = torch.randn(8, 6)
     for _ in range(5):
         ref_opt.zero_grad()
-        ref(x).square().sum().backward()
+        refs[1](refs[0](x)).square().sum().backward()
         ref_opt.step()
         with torch.no_grad():
-            grad.zero_()
-        net(x).square().sum().backward()  # accumulates into the flat gradient views
+            for _, grad in flats:
+                grad.zero_()
+        nets[1](nets[0](x)).square().sum().backward()  # accumulates into the flat gradient views
         opt.step()
-    for p, q in zip(net.parameters(), ref.parameters()):
+    got = [p for n in nets for p in n.parameters()]
+    for p, q, p0 in zip(got, [q for n in refs for q in n.parameters()], start):
         assert torch.allclose(p, q, atol=1e-6)
+        assert (p - p0).abs().min() > 1e-3  # every parameter took five steps of about lr
     with pytest.raises(ValueError, match="learning rate"):
-        FlatAdam([(flat, grad, 0.0)])
+        flat_adam([(flats[0][0], 0.0)])
+    with pytest.raises(ValueError, match="no .grad"):
+        flat_adam([(torch.zeros(3), 1e-3)])

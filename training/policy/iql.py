@@ -13,11 +13,13 @@ whole update against ``torch.autograd``.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import torch
 from torch import nn
+from torch.nn import functional as F
 
-from training.policy.optim import FlatAdam, flatten_parameters
+from training.policy.optim import flat_adam, flatten_parameters
 
 N_OBS = 3  # [dT_hat, F_rms, S_ent]
 
@@ -100,19 +102,102 @@ def ordered_diversity_loss_grad(depth_per_cluster: torch.Tensor, margin: float, 
 
 
 # ---------------------------------------------------------------- networks
-def mlp(d_in: int, hidden: tuple[int, ...], d_out: int) -> nn.Sequential:
+Layers = list[tuple[torch.Tensor, torch.Tensor]]
+
+
+def linear_layers(net: nn.Sequential) -> Layers:
+    """``(weight, bias)`` of each ``nn.Linear`` in ``net``, in order."""
+    return [(m.weight, m.bias) for m in net if isinstance(m, nn.Linear)]
+
+
+def mlp_forward(layers: Layers, x: torch.Tensor) -> list[torch.Tensor]:
+    """The ReLU MLP's forward pass: the input of every layer plus the output, ``[x, h_1, ..., out]``.
+
+    Each layer is ``h @ weight.T + bias`` with a ReLU (in place) after every layer but the last. The one
+    definition of the pass: ``MLP.forward`` returns the last entry, the hand-differentiated update keeps
+    all of them for ``MLPPass.backward``.
+    """
+    acts, h, last = [x], x, len(layers) - 1
+    for i, (weight, bias) in enumerate(layers):
+        h = F.linear(h, weight, bias)
+        if i < last:
+            h = h.relu_()
+        acts.append(h)
+    return acts
+
+
+class MLP(nn.Sequential):
+    """Linear layers with ReLU between them, evaluated by ``mlp_forward``.
+
+    The ``nn.Sequential`` layout (Linear, ReLU, ..., Linear) fixes the state-dict keys (``0.weight``,
+    ``2.weight``, ...) and is what ``training.lean.LeanMLP`` reads.
+    """
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """``x`` (batch, d_in) -> (batch, d_out)."""
+        return mlp_forward(linear_layers(self), x)[-1]
+
+
+def mlp(d_in: int, hidden: tuple[int, ...], d_out: int) -> MLP:
+    """A ReLU MLP ``d_in -> hidden... -> d_out`` (PyTorch's default initialisation, global generator)."""
     layers, d = [], d_in
     for h in hidden:
         layers += [nn.Linear(d, h), nn.ReLU()]
         d = h
     layers.append(nn.Linear(d, d_out))
-    return nn.Sequential(*layers)
+    return MLP(*layers)
+
+
+def depth_forward(depth_layers: Layers, p: torch.Tensor) -> tuple[list[torch.Tensor], torch.Tensor]:
+    """The depth head h_p: regime probabilities ``p`` (batch, K) -> (its activations, tanh depth (batch,))."""
+    acts = mlp_forward(depth_layers, p)
+    return acts, torch.tanh(acts[-1].squeeze(-1))
+
+
+@dataclass(frozen=True)
+class ActorPass:
+    """One forward pass of the dual-head actor and the activations its backward pass needs.
+
+    ``action`` (batch, 3) normalised [v_f, n, a_p]; ``depth`` (batch + m,) the tanh depth of every
+    depth-head input (the batch's p, then the ``m`` extra rows); ``*_acts`` as ``mlp_forward`` returns them.
+    """
+
+    action: torch.Tensor
+    depth: torch.Tensor
+    feed_speed_acts: list[torch.Tensor]
+    depth_acts: list[torch.Tensor]
+
+
+def actor_forward(feed_speed_layers: Layers, depth_layers: Layers, b: torch.Tensor,
+                  depth_extra: torch.Tensor | None = None) -> ActorPass:
+    """The dual-head actor (eq. 10): depth head h_p on p = ``b[:, N_OBS:]`` only, h_vn on all of ``b``.
+
+    Parameters
+    ----------
+    feed_speed_layers, depth_layers : Layers
+        The two heads' ``(weight, bias)`` (``linear_layers``).
+    b : Tensor, shape (batch, 3 + K)
+        Network inputs: standardised [dT_hat, F_rms, S_ent], then p.
+    depth_extra : Tensor, shape (m, K), optional
+        More depth-head inputs evaluated in the same pass (the update's one-hot regime vectors).
+
+    Returns
+    -------
+    ActorPass
+        ``action = [tanh h_vn(b), tanh h_p(p)]``, the one definition of the actor's output, used by
+        ``DualHeadActor.forward`` (inference) and by ``IQLTrainer.step`` (training).
+    """
+    p = b[:, N_OBS:]
+    vn_acts = mlp_forward(feed_speed_layers, b)
+    d_acts, depth = depth_forward(depth_layers, p if depth_extra is None else torch.cat([p, depth_extra]))
+    action = torch.cat([torch.tanh(vn_acts[-1]), depth[:len(b)].unsqueeze(-1)], dim=-1)
+    return ActorPass(action, depth, vn_acts, d_acts)
 
 
 class DualHeadActor(nn.Module):
     """Depth head h_p on p only, feed/speed head h_vn on the full belief b (eq. 10); tanh outputs.
 
-    ``forward(b)``: (batch, 3 + K) -> (batch, 3) normalised [v_f, n, a_p].
+    ``forward(b)``: (batch, 3 + K) -> (batch, 3) normalised [v_f, n, a_p] (``actor_forward``).
     """
 
     def __init__(self, n_clusters: int, hidden: tuple[int, ...]):
@@ -123,11 +208,10 @@ class DualHeadActor(nn.Module):
 
     def depth(self, p: torch.Tensor) -> torch.Tensor:
         """tanh(h_p(p)), (batch,)."""
-        return torch.tanh(self.depth_head(p)).squeeze(-1)
+        return depth_forward(linear_layers(self.depth_head), p)[1]
 
     def forward(self, b: torch.Tensor) -> torch.Tensor:
-        vn = torch.tanh(self.feed_speed_head(b))
-        return torch.cat([vn, self.depth(b[:, N_OBS:]).unsqueeze(-1)], dim=-1)
+        return actor_forward(linear_layers(self.feed_speed_head), linear_layers(self.depth_head), b).action
 
 
 class DualHeadIQL(nn.Module):
@@ -152,26 +236,20 @@ class DualHeadIQL(nn.Module):
 
 # ---------------------------------------------------------------- hand-differentiated MLP passes
 class MLPPass:
-    """Forward and backward passes of a ReLU ``nn.Sequential`` of ``nn.Linear`` layers, by hand.
+    """The forward (``mlp_forward``) and backward passes of an ``MLP``, by hand.
 
-    Holds views of each layer's weight, its transpose, bias and gradients, taken once: build it
-    after the parameters have reached their final storage (``flatten_parameters``).
+    Holds the layers' parameters and gradients, taken once: build it after the parameters have
+    reached their final storage (``flatten_parameters``).
     """
 
     def __init__(self, net: nn.Sequential):
-        self.layers = [(m.weight, m.weight.t(), m.bias, m.weight.grad, m.bias.grad)
-                       for m in net if isinstance(m, nn.Linear)]
+        self.layers = linear_layers(net)
+        self.grads = [(weight.grad, bias.grad) for weight, bias in self.layers]
 
     @torch.no_grad()
     def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
-        """Inputs of every layer plus the output: [x, h1, ..., out] (ReLU applied in place)."""
-        acts, h, last = [x], x, len(self.layers) - 1
-        for i, (_, w_t, bias, _, _) in enumerate(self.layers):
-            h = torch.addmm(bias, h, w_t)
-            if i < last:
-                h.relu_()
-            acts.append(h)
-        return acts
+        """Inputs of every layer plus the output: [x, h1, ..., out] (``mlp_forward``)."""
+        return mlp_forward(self.layers, x)
 
     @torch.no_grad()
     def backward(self, acts: list[torch.Tensor], g_out: torch.Tensor) -> None:
@@ -185,11 +263,11 @@ class MLPPass:
             acts = [h[:rows] for h in acts]
         g = g_out
         for i in range(len(self.layers) - 1, -1, -1):
-            w, _, _, grad_w, grad_b = self.layers[i]
+            grad_w, grad_b = self.grads[i]
             torch.mm(g.t(), acts[i], out=grad_w)
             torch.sum(g, 0, out=grad_b)
-            if i:
-                g = torch.ops.aten.threshold_backward(torch.mm(g, w), acts[i], 0.0)
+            if i:  # through the ReLU: its output acts[i] >= 0, so sign() is its derivative, 1 or 0
+                g = torch.mm(g, self.layers[i][0]).mul_(acts[i].sign())
 
 
 class IQLTrainer:
@@ -209,11 +287,11 @@ class IQLTrainer:
         self.gamma, self.tau, self.beta, self.w_max = gamma, tau, beta, w_max
         self.polyak, self.margin, self.lambda_ap = polyak, margin, lambda_ap
         self.depth_order = depth_order  # clusters softest -> hardest: the ordered form; None: eq. 12 as published
-        flats = [flatten_parameters(list(net.parameters()))
+        flats = [flatten_parameters(list(net.parameters()))[0]
                  for net in (model.value, model.critics, model.actor)]
-        self._critic_flat = flats[1][0]
+        self._critic_flat = flats[1]
         self._target_flat = flatten_parameters(list(model.critic_targets.parameters()))[0]
-        self.opt = FlatAdam([(f, g, lr) for (f, g), lr in zip(flats, (lr_v, lr_q, lr_pi))])
+        self.opt = flat_adam(list(zip(flats, (lr_v, lr_q, lr_pi))))
         self.value = MLPPass(model.value)
         self.critics = [MLPPass(q) for q in model.critics]
         self.targets = [MLPPass(q) for q in model.critic_targets]
@@ -224,39 +302,48 @@ class IQLTrainer:
     @torch.no_grad()
     def step(self, b, a, r, b2, done) -> torch.Tensor:
         """One update on a batch; returns tensor [value_loss, critic_loss, actor_loss]."""
-        n = len(b)
         ba = torch.cat([b, a], dim=-1)
         q_t = torch.minimum(*(t.forward(ba)[-1] for t in self.targets)).squeeze(-1)
+        value_loss, critic_loss, diff = self._value_and_critic_grads(b, ba, r, b2, done, q_t)
+        actor_loss = self._actor_grads(b, a, advantage_weights(diff, self.beta, self.w_max))
+        self.opt.step()
+        self._target_flat.lerp_(self._critic_flat, self.polyak)
+        return torch.stack([value_loss, critic_loss, actor_loss])
+
+    def _value_and_critic_grads(self, b, ba, r, b2, done, q_t):
+        """Gradients of L_V and L_Q into the flat buffers; returns (L_V, L_Q, A = minQ_target - V)."""
+        n = len(b)
         v_acts = self.value.forward(torch.cat([b, b2]))  # V(b) trains, V(b') is the target
         v, v2 = v_acts[-1].squeeze(-1).split(n)
         y = r + self.gamma * (1.0 - done) * v2
         diff = q_t - v
         value_loss = expectile_loss(diff, self.tau)
         self.value.backward(v_acts, -expectile_loss_grad(diff, self.tau).unsqueeze(-1))
-
         critic_loss = torch.zeros(())
         for q_net in self.critics:
             q_acts = q_net.forward(ba)
             err = q_acts[-1].squeeze(-1) - y
             critic_loss += err.square().mean()
             q_net.backward(q_acts, (err * (2.0 / n)).unsqueeze(-1))
+        return value_loss, critic_loss, diff
 
-        w = advantage_weights(diff, self.beta, self.w_max)
-        vn_acts = self.vn_head.forward(b)
-        d_acts = self.depth_head.forward(torch.cat([b[:, N_OBS:], self._eye]))
-        vn, depth = vn_acts[-1].tanh(), d_acts[-1].squeeze(-1).tanh()
-        pi = torch.cat([vn, depth[:n].unsqueeze(-1)], dim=-1)
+    def _diversity(self, depth_per_cluster):
+        """L_div and its gradient with respect to the one-hot regimes' depths (ordered or eq. 12)."""
         if self.depth_order is None:
-            div, g_div = diversity_loss(depth[n:], self.margin), diversity_loss_grad(depth[n:], self.margin)
-        else:
-            div = ordered_diversity_loss(depth[n:], self.margin, self.depth_order)
-            g_div = ordered_diversity_loss_grad(depth[n:], self.margin, self.depth_order)
+            return (diversity_loss(depth_per_cluster, self.margin),
+                    diversity_loss_grad(depth_per_cluster, self.margin))
+        return (ordered_diversity_loss(depth_per_cluster, self.margin, self.depth_order),
+                ordered_diversity_loss_grad(depth_per_cluster, self.margin, self.depth_order))
+
+    def _actor_grads(self, b, a, w):
+        """Gradient of L_pi into the actor's flat buffer, through the cached ``actor_forward`` pass; returns L_pi."""
+        n = len(b)
+        fwd = actor_forward(self.vn_head.layers, self.depth_head.layers, b, self._eye)
+        pi, depth = fwd.action, fwd.depth
+        div, g_div = self._diversity(depth[n:])
         actor_loss = awr_loss(pi, a, w) + self.lambda_ap * div
         g_pi = awr_loss_grad(pi, a, w)
         g_depth = torch.cat([g_pi[:, 2], self.lambda_ap * g_div])
-        self.vn_head.backward(vn_acts, g_pi[:, :2] * (1.0 - vn.square()))
-        self.depth_head.backward(d_acts, (g_depth * (1.0 - depth.square())).unsqueeze(-1))
-
-        self.opt.step()
-        self._target_flat.lerp_(self._critic_flat, self.polyak)
-        return torch.stack([value_loss, critic_loss, actor_loss])
+        self.vn_head.backward(fwd.feed_speed_acts, g_pi[:, :2] * (1.0 - pi[:, :2].square()))
+        self.depth_head.backward(fwd.depth_acts, (g_depth * (1.0 - depth.square())).unsqueeze(-1))
+        return actor_loss
