@@ -2,7 +2,8 @@
 
 Each test process computes on one core: the suite runs as ``pytest -n 2`` on two cores, and the wall-clock
 tests (the served rig) must not be starved by a training test in the other worker asking for two
-threads.
+threads. The session sets PyTorch to one thread; the trainers' configs default to ``threads=None``, which
+keeps the process's count, so a training run asks for more only where a test passes ``threads``.
 """
 
 import os
@@ -15,13 +16,10 @@ import pytest  # noqa: E402
 
 @pytest.fixture(autouse=True, scope="session")
 def _one_compute_thread_per_test_process():
-    import torch
+    from training.scoped import torch_threads
 
-    set_threads = torch.set_num_threads
-    set_threads(1)
-    torch.set_num_threads = lambda n: set_threads(1)  # the trainers' ``threads`` option, held to one here
-    yield
-    torch.set_num_threads = set_threads
+    with torch_threads(1):
+        yield
 
 
 @pytest.fixture(scope="session")

@@ -17,6 +17,7 @@ from typing import Any
 
 import torch
 from safetensors.torch import load_file, save_file
+from torch import nn
 
 from training.errors import DataError, SpecMismatchError, UsageError
 
@@ -116,3 +117,14 @@ def read_bundle(path: str | Path, kind: str, expected_spec_hash: str | None = No
     state = load_file(str(path / "model.safetensors"))
     return BundleFiles(path, config, state, json.loads((path / "normalisation.json").read_text()),
                        json.loads((path / "metrics.json").read_text()))
+
+
+def module_from_state(make: Callable[[], nn.Module], state: dict[str, torch.Tensor]) -> nn.Module:
+    """``make()`` built on the meta device (no initial weights drawn), then given ``state`` (strict).
+
+    Loading a bundle thus leaves PyTorch's global random generator where it was.
+    """
+    with torch.device("meta"):
+        net = make()
+    net.load_state_dict(state, strict=True, assign=True)
+    return net

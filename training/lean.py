@@ -54,6 +54,26 @@ class LeanMLP:
         return h
 
 
+class LeanDualHeadActor:
+    """The dual-head actor (``training.policy.iql.actor_forward``): tanh of [h_vn(z), h_p(p)].
+
+    Parameters
+    ----------
+    actor : training.policy.iql.DualHeadActor
+        Its ``feed_speed_head`` and ``depth_head`` become ``LeanMLP`` passes; the depth head reads p,
+        the last K values of the input.
+    """
+
+    def __init__(self, actor: nn.Module) -> None:
+        self.feed_speed = LeanMLP(actor.feed_speed_head)
+        self.depth = LeanMLP(actor.depth_head)
+        self.n_clusters = int(actor.n_clusters)
+
+    def __call__(self, z: np.ndarray) -> np.ndarray:
+        """Network inputs ``z`` (n, 3 + K) float32 -> normalised actions (n, 3) [v_f, n, a_p]."""
+        return np.tanh(np.concatenate([self.feed_speed(z), self.depth(z[:, -self.n_clusters:])], -1))
+
+
 class LeanObserverNet:
     """The observer's CNN-LSTM (``training.observer.model.ObserverNet``) for the last step of one window.
 
@@ -122,4 +142,4 @@ def check_close(name: str, lean: np.ndarray, reference: torch.Tensor, atol: floa
         raise ValueError(f"lean {name} pass differs from the PyTorch network by {err:.2e} (> {atol:g})")
 
 
-__all__ = ["CHECK_ATOL", "LeanMLP", "LeanObserverNet", "check_close"]
+__all__ = ["CHECK_ATOL", "LeanDualHeadActor", "LeanMLP", "LeanObserverNet", "check_close"]

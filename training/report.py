@@ -1,14 +1,15 @@
-"""Training reports: PNG plots (matplotlib Agg) and a short Markdown summary per bundle."""
+"""Training reports: PNG plots and a short Markdown summary per bundle.
+
+Figures are ``matplotlib.figure.Figure`` objects saved directly (the Agg renderer for PNG), so no
+pyplot state and no process-wide backend are touched.
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.figure import Figure
 
 
 def _fmt(m: dict | None) -> str:
@@ -17,15 +18,20 @@ def _fmt(m: dict | None) -> str:
     return f"R^2 {m['r2']:.3f}, MAE {m['mae']:.3f} C, bias {m['bias']:+.3f} C (n={m['n']})"
 
 
-def _save(fig, path: Path) -> None:
+def _axes(figsize: tuple[float, float], ncols: int = 1):
+    """A new figure of ``figsize`` [inch] and its axes (an array of them when ``ncols`` > 1)."""
+    fig = Figure(figsize=figsize)
+    return fig, fig.subplots(1, ncols)
+
+
+def _save(fig: Figure, path: Path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 def observer_report(folder: Path, metrics: dict, curves: dict, truth, pred, ok, session, split_name) -> None:
     """Write loss_curves.png, tracking.png, scatter.png, residuals.png and report.md into ``folder``."""
-    fig, ax = plt.subplots(figsize=(5, 3.2))
+    fig, ax = _axes((5, 3.2))
     ax.plot(curves["epoch"], curves["train_loss"], label="train")
     ax.plot(curves["epoch"], curves["val_loss"], label="validation")
     ax.set(xlabel="epoch", ylabel="MSE (standardised dT)", yscale="log", title="Observer loss")
@@ -40,7 +46,7 @@ def observer_report(folder: Path, metrics: dict, curves: dict, truth, pred, ok, 
         sessions, counts = np.unique(session[ok], return_counts=True)
         run = sessions[np.argmax(counts)]
         sel = session == run
-        fig, ax = plt.subplots(figsize=(7, 3.2))
+        fig, ax = _axes((7, 3.2))
         k = np.arange(sel.sum()) * 0.05
         ax.plot(k, np.where(ok[sel], truth[sel], np.nan), label="IR label")
         ax.plot(k, pred[sel], label="observer")
@@ -48,13 +54,13 @@ def observer_report(folder: Path, metrics: dict, curves: dict, truth, pred, ok, 
         ax.legend()
         _save(fig, folder / "tracking.png")
         t, p = truth[ok], pred[ok]
-        fig, ax = plt.subplots(figsize=(4, 4))
+        fig, ax = _axes((4, 4))
         ax.scatter(t, p, s=3, alpha=0.4)
         lim = [min(t.min(), p.min()), max(t.max(), p.max())]
         ax.plot(lim, lim, "k--", lw=1)
         ax.set(xlabel="IR label dT [C]", ylabel="observer dT [C]", title=f"Regression ({split_name})")
         _save(fig, folder / "scatter.png")
-        fig, ax = plt.subplots(figsize=(4.5, 3.2))
+        fig, ax = _axes((4.5, 3.2))
         ax.hist(p - t, bins=50)
         ax.set(xlabel="prediction - label [C]", ylabel="rows", title=f"Residuals ({split_name})")
         _save(fig, folder / "residuals.png")
@@ -65,19 +71,19 @@ def observer_report(folder: Path, metrics: dict, curves: dict, truth, pred, ok, 
 def policy_report(folder: Path, metrics: dict, curves: dict, oc: np.ndarray, labels: np.ndarray,
                   q_pi: np.ndarray, q_beta: np.ndarray) -> None:
     """Write iql_losses.png, clusters.png, q_values.png and report.md into ``folder``."""
-    fig, axes = plt.subplots(1, 3, figsize=(10, 3))
+    fig, axes = _axes((10, 3), 3)
     for ax, key in zip(axes, ("value_loss", "critic_loss", "actor_loss")):
         ax.plot(curves["step"], curves[key])
         ax.set(xlabel="update", title=key.replace("_", " "), yscale="log" if key != "actor_loss" else "linear")
     _save(fig, folder / "iql_losses.png")
-    fig, ax = plt.subplots(figsize=(4.5, 3.6))
+    fig, ax = _axes((4.5, 3.6))
     for k in np.unique(labels):
         s = labels == k
         ax.scatter(oc[s, 0], oc[s, 1], s=3, alpha=0.5, label=f"cluster {k}")
     ax.set(xlabel="F_rms [N]", ylabel="S_ent", title="Implicit cutting states")
     ax.legend(markerscale=4)
     _save(fig, folder / "clusters.png")
-    fig, ax = plt.subplots(figsize=(4, 4))
+    fig, ax = _axes((4, 4))
     ax.scatter(q_beta, q_pi, s=3, alpha=0.4)
     lim = [min(q_beta.min(), q_pi.min()), max(q_beta.max(), q_pi.max())]
     ax.plot(lim, lim, "k--", lw=1)

@@ -5,7 +5,7 @@ import pytest
 import torch
 from torch import nn
 
-from training.lean import LeanMLP, LeanObserverNet, check_close
+from training.lean import LeanDualHeadActor, LeanMLP, LeanObserverNet, check_close
 from training.observer.infer import load_observer
 from training.observer.model import ObserverNet
 from training.policy.classifier import RegimeClassifier
@@ -35,8 +35,10 @@ def test_lean_mlp_equals_classifier_and_actor():
     z = np.random.default_rng(2).standard_normal((9, 7)).astype(np.float32)
     with torch.inference_mode():
         check_close("classifier", LeanMLP(clf.net)(z[:, :2]), clf(torch.from_numpy(z[:, :2])), atol=1e-5)
-        vn, depth = LeanMLP(actor.feed_speed_head)(z), LeanMLP(actor.depth_head)(z[:, 3:])
-        check_close("actor", np.tanh(np.concatenate([vn, depth], -1)), actor(torch.from_numpy(z)), atol=1e-5)
+        check_close("actor", LeanDualHeadActor(actor)(z), actor(torch.from_numpy(z)), atol=1e-5)
+        z2 = z.copy()
+        z2[:, :3] += 5.0  # the depth comes from p alone, in both passes
+        assert np.array_equal(LeanDualHeadActor(actor)(z2)[:, 2], LeanDualHeadActor(actor)(z)[:, 2])
     assert LeanMLP(clf.net)(z[0, :2]).shape == (4,)  # one input, no batch axis
 
 

@@ -6,9 +6,12 @@ import numpy as np
 import polars as pl
 import pytest
 import torch
+from safetensors.torch import load_file
 
 import training
+from training.dataset import load_dataset
 from training.errors import UsageError
+from training.policy.infer import to_normalised
 from training.policy.iql import DualHeadActor, DualHeadIQL, IQLTrainer
 from training.policy.train import PolicyConfig, decision_stride, run, transitions
 
@@ -66,25 +69,71 @@ def test_iql_step_reduces_critic_loss():
     assert torch.isfinite(last).all()
 
 
+def test_learned_actions_beat_the_behaviour_where_the_best_action_is_known():
+    # one-step episodes with r = -||a - a*||^2 under uniform behaviour: the best action is a* in every state,
+    # so a learned policy must beat almost every behaviour action under its own critics; an untrained one does not
+    torch.manual_seed(0)
+    k, n = 2, 512
+    m = DualHeadIQL(k, (32, 32))
+    tr = IQLTrainer(m, beta=0.1, lambda_ap=0.0, lr_v=1e-3, lr_q=1e-3, lr_pi=1e-3)
+    g = torch.Generator().manual_seed(0)
+    b = torch.cat([torch.randn(n, 3, generator=g), torch.softmax(torch.randn(n, k, generator=g), -1)], 1)
+    a = torch.rand(n, 3, generator=g) * 2 - 1
+    a_star = torch.tensor([0.5, -0.4, 0.3])
+    r = -(a - a_star).square().sum(-1)
+
+    def improvement_and_distance():
+        with torch.no_grad():
+            pi = m.actor(b)
+            return float((m.q_min(b, pi) > m.q_min(b, a)).float().mean()), float((pi - a_star).norm(dim=-1).mean())
+
+    assert improvement_and_distance()[0] < 0.7
+    for _ in range(400):
+        i = torch.randint(n, (128,), generator=g)
+        tr.step(b[i], a[i], r[i], b[i], torch.ones(128))
+    fraction, distance = improvement_and_distance()
+    assert fraction > 0.9
+    assert distance < 0.4 * float((a - a_star).norm(dim=-1).mean())
+
+
+def _network_inputs(pol, bundle, dataset, observer_path):
+    """Raw beliefs, network beliefs and normalised behaviour actions of a run, rebuilt from dataset and bundles."""
+    ds = load_dataset(dataset)
+    frame = ds.frame
+    raw = pol.belief(training.load_observer(observer_path).predict(frame), frame["f_rms"].to_numpy(),
+                     frame["s_ent"].to_numpy())
+    nm = json.loads((bundle / "normalisation.json").read_text())
+    z = np.concatenate([(raw[:, :3] - nm["obs_mean"]) / nm["obs_std"], raw[:, 3:]], 1).astype(np.float32)
+    nxt, _ = transitions(frame, decision_stride(pol.config["decision_period_s"], ds.hop_s))
+    act = frame.select(["v_f", "n", "a_p"]).to_numpy()[nxt]
+    a = to_normalised(act, pol.action_low, pol.action_high).astype(np.float32)
+    return raw, torch.from_numpy(z), torch.from_numpy(a)
+
+
 def test_policy_end_to_end(trained_observer, synth_dataset, tmp_path):
     obs_path, _ = trained_observer
     out = tmp_path / "policy"
     m = run(PolicyConfig(dataset=str(synth_dataset), observer=str(obs_path), out=str(out), steps=150,
                          hidden=(32, 32), batch_size=128, classifier_epochs=15, log_every=50))
-    assert 0.0 <= m["q_improvement_fraction"] <= 1.0
     assert len(m["curves"]["value_loss"]) == 3 and np.isfinite(m["curves"]["critic_loss"]).all()
     assert sum(m["cluster_sizes"]) == m["n_transitions"] and len(m["cluster_sizes"]) == 3
     pol = training.load_policy(out, expected_spec_hash="synthetic-spec-0001")
     saved = json.loads((out / "metrics.json").read_text())
     assert saved["q_improvement_fraction"] == m["q_improvement_fraction"]
+    # the metrics are what they say: recomputed from the dataset with the saved networks
+    raw, z, a = _network_inputs(pol, out, synth_dataset, obs_path)
+    iql = DualHeadIQL(3, (32, 32))
+    iql.load_state_dict({k: v for k, v in load_file(str(out / "model.safetensors")).items()
+                         if not k.startswith("classifier.")})
+    with torch.inference_mode():
+        q_pi, q_beta = iql.q_min(z, iql.actor(z)), iql.q_min(z, a)
+    assert m["q_improvement_fraction"] == float((q_pi > q_beta).double().mean())
+    assert pol.constant_action == pytest.approx(tuple(pol.act(raw).mean(0)), rel=1e-6)
     b = pol.belief(25.0, 20.0, 0.6)
     assert b.shape == (6,) and b[3:].sum() == pytest.approx(1.0, abs=1e-5)
-    v_f, n, a_p = pol.act(b)
-    assert 1.0 <= v_f <= 5.0 and 15000 <= n <= 30000 and 0.5 <= a_p <= 1.5
+    assert len(pol.act(b)) == 3
     bs = pol.belief(np.array([5.0, 35.0]), np.array([8.0, 30.0]), np.array([0.7, 0.55]))
     assert pol.act(bs).shape == (2, 3)
-    lo, hi = np.array([1, 15000, 0.5]), np.array([5, 30000, 1.5])
-    assert np.all((np.array(pol.constant_action) >= lo) & (np.array(pol.constant_action) <= hi))
     assert pol.depth_per_cluster() == pytest.approx(m["depth_per_cluster_mm"])
     # ordered diversity (the default): depth falls from the softest regime (lowest mean F_rms) to the hardest
     f_mean = np.array(m["cluster_mean_f_rms_n"])

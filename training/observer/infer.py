@@ -8,7 +8,7 @@ import numpy as np
 import polars as pl
 import torch
 
-from training.bundle import read_bundle
+from training.bundle import module_from_state, read_bundle
 from training.dataset import history_windows, pad_history
 from training.errors import DataError
 from training.lean import LeanObserverNet, check_close
@@ -125,8 +125,7 @@ class Observer:
 def load_observer(path: str | Path, expected_spec_hash: str | None = None) -> Observer:
     """Load an observer bundle; refuse one whose FeatureSpec hash differs from ``expected_spec_hash``."""
     b = read_bundle(path, "observer", expected_spec_hash)
-    net = build_net(b.config, len(b.normalisation["input_columns"]))
-    net.load_state_dict(b.state, strict=True)
+    net = module_from_state(lambda: build_net(b.config, len(b.normalisation["input_columns"])), b.state)
     return Observer(net, b.config, b.normalisation, b.metrics)
 
 

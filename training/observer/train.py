@@ -18,6 +18,7 @@ from training.errors import DataError, UsageError
 from training.metrics import regression_metrics
 from training.observer.infer import Observer, build_net
 from training.observer.thermal_bound import ThermalBound, fit_thermal_bound
+from training.scoped import deterministic_torch, seeded_torch, torch_threads
 
 
 @dataclass(frozen=True)
@@ -26,6 +27,7 @@ class ObserverConfig:
 
     ``history`` is H in rows (40 rows = 2 s at the 50 ms hop). ``modality``: ``both``, ``force``
     or ``sound`` (the dataset manifest's ``observer_modalities``; see ``training.dataset.modality_columns``).
+    ``threads`` is PyTorch's thread count while training (None: whatever the process has).
     """
 
     dataset: str
@@ -47,7 +49,7 @@ class ObserverConfig:
     dropout: float = 0.1
     val_fraction: float = 0.15
     test_fraction: float = 0.15
-    threads: int = 2
+    threads: int | None = None
     overwrite: bool = False
     write_report: bool = True
 
@@ -139,56 +141,51 @@ def fit_normalisation(ds: Dataset, sessions: list[str], cols: list[str]) -> dict
             "target_mean": float(y.mean()), "target_std": float(max(y.std(), 1e-6))}
 
 
-def run(config: ObserverConfig, progress: Callable[[dict], None] | None = None) -> dict:
-    """Train one observer, write its bundle (and report) to ``config.out``; return metrics.json."""
-    check_target(Path(config.out), config.overwrite)
-    ds = load_dataset(config.dataset)
-    cols = modality_columns(ds.observer_columns, config.modality, ds.manifest.get("observer_modalities"))
-    if config.holdout_specimen is not None and config.holdout_specimen not in ds.specimens:
-        raise UsageError(f"holdout specimen {config.holdout_specimen!r} is not in the dataset "
-                         f"(specimens: {', '.join(ds.specimens)})")
-    torch.set_num_threads(max(1, config.threads))
-    torch.manual_seed(config.seed)
-    torch.use_deterministic_algorithms(True)
+def _session_splits(ds: Dataset, config: ObserverConfig) -> dict[str, list[str]]:
+    """Sessions per split: the holdout specimen's, then train / val / test of the others (by session)."""
     spec_of = dict(zip(ds.frame["session_id"].to_list(), ds.frame["specimen"].to_list()))
     pool = [s for s in ds.sessions if spec_of[s] != config.holdout_specimen]
     holdout = [s for s in ds.sessions if spec_of[s] == config.holdout_specimen]
     train_s, val_s, test_s = split_sessions(pool, config.seed, config.val_fraction, config.test_fraction)
-    norm = fit_normalisation(ds, train_s, cols)
-    args = (cols, np.asarray(norm["mean"]), np.asarray(norm["std"]), norm["target_mean"],
-            norm["target_std"], config.history)
-    tr, va, te = (_cut(ds, s, *args) for s in (train_s, val_s, test_s))
-    ho = _cut(ds, holdout, *args) if holdout else None
-    if not tr.ok.any():
-        raise DataError("no label_ok rows in the training sessions")
+    return {"train": train_s, "val": val_s, "test": test_s, "holdout": holdout}
 
-    cfg = dataclasses.asdict(config)
-    net = build_net(cfg, len(cols))
+
+def _train_epoch(net, opt, split: _Split, order: np.ndarray, batch_size: int) -> float:
+    """One pass over ``order`` (label_ok rows of ``split``) in minibatches; returns the mean training MSE."""
+    net.train()
+    total = 0.0
+    for i in range(0, len(order), batch_size):
+        j = np.sort(order[i:i + batch_size])
+        pred = net(torch.from_numpy(split.x[j]))[:, -1]
+        loss = torch.mean((pred - torch.from_numpy(split.y[j])) ** 2)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(net.parameters(), 5.0)
+        opt.step()
+        total += float(loss.detach()) * len(j)
+    net.eval()
+    return total / len(order)
+
+
+def _fit(net, tr: _Split, va: _Split, config: ObserverConfig,
+         progress: Callable[[dict], None] | None) -> tuple[dict, float]:
+    """AdamW with early stopping on the validation loss; leaves ``net`` at its best epoch.
+
+    Returns the loss curves and the best validation loss.
+    """
     opt = torch.optim.AdamW(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     rng = np.random.default_rng(config.seed)
     train_idx = np.flatnonzero(tr.ok)
     curves = {"epoch": [], "train_loss": [], "val_loss": []}
     best, best_state, stale = float("inf"), copy.deepcopy(net.state_dict()), 0
     for epoch in range(1, config.epochs + 1):
-        net.train()
-        order = rng.permutation(train_idx)
-        total = 0.0
-        for i in range(0, len(order), config.batch_size):
-            j = np.sort(order[i:i + config.batch_size])
-            pred = net(torch.from_numpy(tr.x[j]))[:, -1]
-            loss = torch.mean((pred - torch.from_numpy(tr.y[j])) ** 2)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(net.parameters(), 5.0)
-            opt.step()
-            total += float(loss.detach()) * len(j)
-        net.eval()
+        train_loss = _train_epoch(net, opt, tr, rng.permutation(train_idx), config.batch_size)
         v = _masked_loss(net, va, config.batch_size)
         curves["epoch"].append(epoch)
-        curves["train_loss"].append(total / len(order))
+        curves["train_loss"].append(train_loss)
         curves["val_loss"].append(v)
         if progress is not None:
-            progress({"epoch": epoch, "epochs": config.epochs, "train_loss": total / len(order), "val_loss": v})
+            progress({"epoch": epoch, "epochs": config.epochs, "train_loss": train_loss, "val_loss": v})
         if v < best - 1e-6 or not np.isfinite(best):
             best, best_state, stale = v, copy.deepcopy(net.state_dict()), 0
         else:
@@ -196,21 +193,56 @@ def run(config: ObserverConfig, progress: Callable[[dict], None] | None = None) 
             if stale >= config.patience:
                 break
     net.load_state_dict(best_state)
-    bound = fit_thermal_bound(_bound_runs(ds, train_s), ds.hop_s)
-    full_cfg = {**cfg, "kind": "observer", "feature_spec_hash": ds.feature_spec_hash,
+    return curves, best
+
+
+def run(config: ObserverConfig, progress: Callable[[dict], None] | None = None) -> dict:
+    """Train one observer, write its bundle (and report) to ``config.out``; return metrics.json.
+
+    The work runs with ``config.threads`` PyTorch threads (None: the process's count), deterministic
+    algorithms and ``torch.manual_seed(config.seed)``; the process's thread count, determinism mode and
+    random generator are left as they were.
+    """
+    check_target(Path(config.out), config.overwrite)
+    ds = load_dataset(config.dataset)
+    cols = modality_columns(ds.observer_columns, config.modality, ds.manifest.get("observer_modalities"))
+    if config.holdout_specimen is not None and config.holdout_specimen not in ds.specimens:
+        raise UsageError(f"holdout specimen {config.holdout_specimen!r} is not in the dataset "
+                         f"(specimens: {', '.join(ds.specimens)})")
+    with torch_threads(config.threads), seeded_torch(config.seed), deterministic_torch():
+        splits = _session_splits(ds, config)
+        norm = fit_normalisation(ds, splits["train"], cols)
+        args = (cols, np.asarray(norm["mean"]), np.asarray(norm["std"]), norm["target_mean"],
+                norm["target_std"], config.history)
+        cut = {name: _cut(ds, splits[name], *args) for name in ("train", "val", "test")}
+        cut["holdout"] = _cut(ds, splits["holdout"], *args) if splits["holdout"] else None
+        if not cut["train"].ok.any():
+            raise DataError("no label_ok rows in the training sessions")
+        cfg = dataclasses.asdict(config)
+        net = build_net(cfg, len(cols))
+        curves, best = _fit(net, cut["train"], cut["val"], config, progress)
+        return _write_observer(config, ds, cols, norm, net, splits, cut, curves, best)
+
+
+def _predictions(obs: Observer, split: _Split | None):
+    """(regression metrics, dT_hat per window) of ``split``'s label_ok rows; (None, None) without any."""
+    if split is None or not split.ok.any():
+        return None, None
+    pred = obs.predict_windows(split.x)
+    return regression_metrics(split.truth[split.ok], pred[split.ok]), pred
+
+
+def _write_observer(config: ObserverConfig, ds: Dataset, cols: list[str], norm: dict, net, splits: dict,
+                    cut: dict, curves: dict, best: float) -> dict:
+    """Fit the thermal bound, evaluate on test and holdout, write the bundle and report; returns metrics."""
+    bound = fit_thermal_bound(_bound_runs(ds, splits["train"]), ds.hop_s)
+    full_cfg = {**dataclasses.asdict(config), "kind": "observer", "feature_spec_hash": ds.feature_spec_hash,
                 "thermal_bound": bound.to_dict(),
-                "dataset_manifest_sha256": ds.manifest_sha256, "input_columns": cols,
-                "splits": {"train": train_s, "val": val_s, "test": test_s, "holdout": holdout}}
+                "dataset_manifest_sha256": ds.manifest_sha256, "input_columns": cols, "splits": splits}
     obs = Observer(net, full_cfg, norm)
-
-    def evaluate(split: _Split | None):
-        if split is None or not split.ok.any():
-            return None, None
-        pred = obs.predict_windows(split.x)
-        return regression_metrics(split.truth[split.ok], pred[split.ok]), pred
-
-    m_test, p_test = evaluate(te)
-    m_hold, p_hold = evaluate(ho)
+    m_test, p_test = _predictions(obs, cut["test"])
+    m_hold, p_hold = _predictions(obs, cut["holdout"])
+    holdout = splits["holdout"]
     metrics = {"test": m_test, "holdout": m_hold, "best_val_loss": best,
                "thermal_bound": {"train": {"r2": bound.r2, "mae": bound.mae_c, "margin_c": bound.margin_c},
                                  "holdout": bound_metrics(bound, _bound_runs(ds, holdout)) if holdout else None},
@@ -219,7 +251,7 @@ def run(config: ObserverConfig, progress: Callable[[dict], None] | None = None) 
     def extra(folder: Path):
         if not config.write_report:
             return
-        shown = (ho, p_hold, "holdout") if p_hold is not None else (te, p_test, "test")
+        shown = (cut["holdout"], p_hold, "holdout") if p_hold is not None else (cut["test"], p_test, "test")
         if shown[1] is None:
             report.observer_report(folder, metrics, curves, None, None, None, None, None)
             return

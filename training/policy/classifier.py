@@ -6,6 +6,8 @@ import numpy as np
 import torch
 from torch import nn
 
+from training.policy.iql import mlp
+
 
 class RegimeClassifier(nn.Module):
     """MLP ``(batch, 2)`` standardised [F_rms, S_ent] -> logits ``(batch, K)``."""
@@ -14,8 +16,7 @@ class RegimeClassifier(nn.Module):
         super().__init__()
         if n_clusters < 2:
             raise ValueError(f"n_clusters must be >= 2, got {n_clusters}")
-        self.net = nn.Sequential(nn.Linear(2, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(),
-                                 nn.Linear(hidden, n_clusters))
+        self.net = mlp(2, (hidden, hidden), n_clusters)
 
     def forward(self, oc: torch.Tensor) -> torch.Tensor:
         return self.net(oc)
@@ -25,30 +26,32 @@ class RegimeClassifier(nn.Module):
         return torch.softmax(self.net(oc), dim=-1)
 
 
-def train_classifier(oc: np.ndarray, labels: np.ndarray, n_clusters: int, seed: int = 0, epochs: int = 60,
-                     hidden: int = 32, lr: float = 1e-2, batch: int = 512) -> tuple[RegimeClassifier, float]:
-    """Fit the classifier on k-means pseudo-labels, then freeze it.
+def fit_classifier(clf: RegimeClassifier, oc: np.ndarray, labels: np.ndarray, seed: int = 0, epochs: int = 60,
+                   lr: float = 1e-2, batch: int = 512) -> float:
+    """Fit ``clf`` (its initial weights as given) on k-means pseudo-labels, then freeze it.
 
     Parameters
     ----------
+    clf : RegimeClassifier
+        Trained in place; left in eval mode with ``requires_grad`` off.
     oc : ndarray, shape (n, 2)
         Standardised [F_rms, S_ent].
     labels : ndarray of int, shape (n,)
         Pseudo-labels in 0..K-1.
+    seed : int
+        Seeds the generator of the minibatch order (its own, not PyTorch's global one).
+    epochs, lr, batch
+        Passes over the data, Adam's learning rate, minibatch rows.
 
     Returns
     -------
-    classifier : RegimeClassifier
-        In eval mode with ``requires_grad`` off.
-    accuracy : float
+    float
         Agreement with the pseudo-labels on the training points.
     """
     if oc.ndim != 2 or oc.shape[1] != 2:
         raise ValueError(f"oc must have shape (n, 2), got {oc.shape}")
     if labels.shape != (len(oc),):
         raise ValueError(f"labels must have shape ({len(oc)},), got {labels.shape}")
-    torch.manual_seed(seed)
-    clf = RegimeClassifier(n_clusters, hidden)
     opt = torch.optim.Adam(clf.parameters(), lr=lr)
     x = torch.as_tensor(oc, dtype=torch.float32)
     y = torch.as_tensor(labels, dtype=torch.long)
@@ -65,5 +68,4 @@ def train_classifier(oc: np.ndarray, labels: np.ndarray, n_clusters: int, seed: 
     for p in clf.parameters():
         p.requires_grad_(False)
     with torch.inference_mode():
-        acc = float((clf(x).argmax(-1) == y).float().mean())
-    return clf, acc
+        return float((clf(x).argmax(-1) == y).float().mean())

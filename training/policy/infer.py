@@ -7,10 +7,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from training.bundle import read_bundle
-from training.lean import LeanMLP, check_close
+from training.bundle import module_from_state, read_bundle
+from training.lean import LeanDualHeadActor, LeanMLP, check_close
 from training.policy.classifier import RegimeClassifier
 from training.policy.iql import N_OBS, DualHeadActor
+
+ACTION_LAYOUT = ("v_f", "n", "a_p")
+"""The order of an action's components, physical [mm/s, rpm, mm] or normalised; the dataset's column names."""
 
 
 def to_physical(a_norm: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
@@ -48,17 +51,12 @@ class Policy:
         self.constant_action = (float(ca["v_f"]), float(ca["n"]), float(ca["a_p"]))
         # one belief per decision tick: lean NumPy passes, checked against the networks here
         self._lean_classifier = LeanMLP(self.classifier.net)
-        self._lean_feed_speed = LeanMLP(self.actor.feed_speed_head)
-        self._lean_depth = LeanMLP(self.actor.depth_head)
+        self._lean_actor = LeanDualHeadActor(self.actor)
         probe = np.random.default_rng(0).standard_normal((4, N_OBS + self.n_clusters)).astype(np.float32)
         with torch.inference_mode():
             oc = torch.from_numpy(probe[:, :2])
             check_close("classifier", self._lean_classifier(probe[:, :2]), self.classifier(oc))
             check_close("actor", self._lean_actor(probe), self.actor(torch.from_numpy(probe)))
-
-    def _lean_actor(self, z: np.ndarray) -> np.ndarray:
-        """The actor's tanh outputs for network inputs ``z`` (n, 3 + K), as ``DualHeadActor.forward``."""
-        return np.tanh(np.concatenate([self._lean_feed_speed(z), self._lean_depth(z[:, N_OBS:])], -1))
 
     def probabilities(self, f_rms, s_ent) -> np.ndarray:
         """Regime probabilities p (..., K) of the frozen classifier for F_rms [N] and S_ent."""
@@ -116,8 +114,10 @@ def load_policy(path: str | Path, expected_spec_hash: str | None = None) -> Poli
     """Load a policy bundle; refuse one whose FeatureSpec hash differs from ``expected_spec_hash``."""
     bnd = read_bundle(path, "policy", expected_spec_hash)
     k, hidden = int(bnd.config["clusters"]), tuple(bnd.config["hidden"])
-    clf = RegimeClassifier(k, int(bnd.config["classifier_hidden"]))
-    clf.load_state_dict({n[len("classifier."):]: v for n, v in bnd.state.items() if n.startswith("classifier.")})
-    actor = DualHeadActor(k, hidden)
-    actor.load_state_dict({n[len("actor."):]: v for n, v in bnd.state.items() if n.startswith("actor.")})
+
+    def part(prefix: str) -> dict:
+        return {n[len(prefix):]: v for n, v in bnd.state.items() if n.startswith(prefix)}
+
+    clf = module_from_state(lambda: RegimeClassifier(k, int(bnd.config["classifier_hidden"])), part("classifier."))
+    actor = module_from_state(lambda: DualHeadActor(k, hidden), part("actor."))
     return Policy(clf, actor, bnd.config, bnd.normalisation, bnd.metrics)

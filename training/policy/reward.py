@@ -4,8 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from schemas.rig import DT_MAX_C, F_MAX_N
 
-def contact_angle(a_p_mm, cutter_radius_mm: float = 2.0):
+CUTTER_RADIUS_MM = 2.0
+"""Radius R of the rig's 4 mm ball-end cutter [mm] (``schemas.rig`` names the cutter but not its radius)."""
+
+
+def contact_angle(a_p_mm, cutter_radius_mm: float = CUTTER_RADIUS_MM):
     """Contact angle theta = 2 arccos((R - a_p) / R) [rad] of a ball-end cutter of radius R.
 
     Parameters
@@ -23,21 +28,24 @@ def contact_angle(a_p_mm, cutter_radius_mm: float = 2.0):
     return 2.0 * np.arccos((cutter_radius_mm - a) / cutter_radius_mm)
 
 
-def mrr(v_f_mm_s, a_p_mm, cutter_radius_mm: float = 2.0):
+def mrr(v_f_mm_s, a_p_mm, cutter_radius_mm: float = CUTTER_RADIUS_MM):
     """MRR = 0.5 R^2 (theta - sin theta) v_f [mm^3/s] (eq. 8): segment area times feed."""
     theta = contact_angle(a_p_mm, cutter_radius_mm)
     return 0.5 * cutter_radius_mm**2 * (theta - np.sin(theta)) * np.asarray(v_f_mm_s, dtype=np.float64)
 
 
-def safety_penalty(f_rms_n, dT_hat_c, f_max_n: float = 27.0, dT_max_c: float = 30.0):
-    """(F_rms - F_max)_+^2 + (dT_hat - dT_max)_+^2 [N^2 + C^2], before the weight w_safe."""
+def safety_penalty(f_rms_n, dT_hat_c, f_max_n: float = F_MAX_N, dT_max_c: float = DT_MAX_C):
+    """(F_rms - F_max)_+^2 + (dT_hat - dT_max)_+^2 [N^2 + C^2], before the weight w_safe.
+
+    The limits default to the paper's (``schemas.rig.F_MAX_N`` [N], ``DT_MAX_C`` [C]).
+    """
     f = np.maximum(np.asarray(f_rms_n, dtype=np.float64) - f_max_n, 0.0)
     t = np.maximum(np.asarray(dT_hat_c, dtype=np.float64) - dT_max_c, 0.0)
     return f**2 + t**2
 
 
 def reward(v_f_mm_s, a_p_mm, f_rms_n, dT_hat_c, w_eff: float = 1.0, w_safe: float = 1.0,
-           f_max_n: float = 27.0, dT_max_c: float = 30.0, cutter_radius_mm: float = 2.0):
+           f_max_n: float = F_MAX_N, dT_max_c: float = DT_MAX_C, cutter_radius_mm: float = CUTTER_RADIUS_MM):
     """r = w_eff MRR - w_safe [(F_rms - F_max)_+^2 + (dT_hat - dT_max)_+^2] (eqs. 8-9), per row."""
     return (w_eff * mrr(v_f_mm_s, a_p_mm, cutter_radius_mm)
             - w_safe * safety_penalty(f_rms_n, dT_hat_c, f_max_n, dT_max_c))

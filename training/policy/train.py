@@ -11,16 +11,18 @@ import numpy as np
 import polars as pl
 import torch
 
+from schemas.rig import ACTION_RANGES, DT_MAX_C, F_MAX_N
 from training import report
 from training.bundle import check_target, write_bundle
-from training.dataset import load_dataset
+from training.dataset import Dataset, load_dataset
 from training.errors import DataError, UsageError
-from training.observer.infer import load_observer
-from training.policy.classifier import train_classifier
-from training.policy.infer import Policy, to_normalised, to_physical
+from training.observer.infer import Observer, load_observer
+from training.policy.classifier import RegimeClassifier, fit_classifier
+from training.policy.infer import ACTION_LAYOUT, Policy, to_normalised, to_physical
 from training.policy.iql import DualHeadIQL, IQLTrainer
 from training.policy.kmeans import kmeans
-from training.policy.reward import reward
+from training.policy.reward import CUTTER_RADIUS_MM, reward
+from training.scoped import seeded_torch, torch_threads
 
 
 @dataclass(frozen=True)
@@ -28,8 +30,10 @@ class PolicyConfig:
     """Everything one policy training run depends on (saved into the bundle's config.json).
 
     Rewards (eqs. 8-9) use ``w_eff``, ``w_safe``, ``f_max_n`` [N], ``dT_max_c`` [C] and
-    ``cutter_radius_mm``; the IQL sees ``reward_scale * r``. Actions are normalised to [-1, 1]
-    between ``action_low`` and ``action_high`` ([v_f mm/s, n rpm, a_p mm], the paper's grid).
+    ``cutter_radius_mm`` [mm] (defaults: ``schemas.rig.F_MAX_N``, ``DT_MAX_C``,
+    ``training.policy.reward.CUTTER_RADIUS_MM``); the IQL sees ``reward_scale * r``. Actions are normalised
+    to [-1, 1] between ``action_low`` and ``action_high`` ([v_f mm/s, n rpm, a_p mm]; default
+    ``schemas.rig.ACTION_RANGES``, the paper's grid).
     ``beta`` is the temperature in w = clip(exp(A / beta), 0, w_max); ``margin`` is m of eq. 12 in
     normalised depth units, weighted by ``lambda_ap``. ``diversity`` "ordered" (default) keeps eq. 12's
     hinge but orders it: regimes sorted by their mean F_rms in the dataset, a harder regime's depth must lie
@@ -43,6 +47,8 @@ class PolicyConfig:
     window), and r_t is the reward of that window (its MRR and the F_rms, dT_hat it produced): the
     action is paired with the state it was chosen in and with its own consequence, as in the closed
     loop, never with the window it produced.
+
+    ``threads`` is PyTorch's thread count while training (None: whatever the process has).
     """
 
     dataset: str
@@ -67,17 +73,17 @@ class PolicyConfig:
     diversity: str = "ordered"
     w_eff: float = 1.0
     w_safe: float = 1.0
-    f_max_n: float = 27.0
-    dT_max_c: float = 30.0
-    cutter_radius_mm: float = 2.0
+    f_max_n: float = F_MAX_N
+    dT_max_c: float = DT_MAX_C
+    cutter_radius_mm: float = CUTTER_RADIUS_MM
     reward_scale: float = 0.1
-    action_low: tuple[float, float, float] = (1.0, 15000.0, 0.5)
-    action_high: tuple[float, float, float] = (5.0, 30000.0, 1.5)
+    action_low: tuple[float, float, float] = tuple(ACTION_RANGES[k][0] for k in ACTION_LAYOUT)
+    action_high: tuple[float, float, float] = tuple(ACTION_RANGES[k][1] for k in ACTION_LAYOUT)
     classifier_hidden: int = 32
     classifier_epochs: int = 60
     kmeans_restarts: int = 4
     log_every: int = 100
-    threads: int = 2
+    threads: int | None = None
     overwrite: bool = False
     write_report: bool = True
 
@@ -133,50 +139,99 @@ def transitions(frame: pl.DataFrame, stride: int = 1) -> tuple[np.ndarray, np.nd
     return nxt, done
 
 
-def run(config: PolicyConfig, progress: Callable[[dict], None] | None = None) -> dict:
-    """Train the classifier and the IQL policy, write the bundle to ``config.out``; return metrics.json."""
-    check_target(Path(config.out), config.overwrite)
-    ds = load_dataset(config.dataset)
-    observer = load_observer(config.observer, expected_spec_hash=ds.feature_spec_hash)
-    torch.set_num_threads(max(1, config.threads))
-    torch.manual_seed(config.seed)
+@dataclass(frozen=True)
+class _Observations:
+    """Per feature row: dT_hat [C] (the observer's), F_rms [N], S_ent, and the actions in force (n, 3)."""
+
+    dT_hat: np.ndarray
+    f_rms: np.ndarray
+    s_ent: np.ndarray
+    actions: np.ndarray
+
+
+@dataclass(frozen=True)
+class _CuttingStates:
+    """Phase 1: raw [F_rms, S_ent] and their standardisation, k-means labels, the classifier's p."""
+
+    oc: np.ndarray
+    oc_mean: np.ndarray
+    oc_std: np.ndarray
+    labels: np.ndarray
+    inertia: float
+    classifier_accuracy: float
+    p: np.ndarray
+    cluster_f_rms: np.ndarray
+    hardness_order: np.ndarray
+
+
+@dataclass(frozen=True)
+class _Transitions:
+    """Phase 2's data: network beliefs b, normalised actions a, scaled rewards r, next-row index, done."""
+
+    b: torch.Tensor
+    a: torch.Tensor
+    r: torch.Tensor
+    r_phys: np.ndarray
+    nxt: torch.Tensor
+    done: torch.Tensor
+    o_mean: np.ndarray
+    o_std: np.ndarray
+
+
+def _standardise(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Column means and standard deviations of ``x`` (n, d); a constant column gets std 1."""
+    return x.mean(0), np.where(x.std(0) > 1e-12, x.std(0), 1.0)
+
+
+def _observations(ds: Dataset, observer: Observer, config: PolicyConfig) -> _Observations:
+    """dT_hat from the observer and the frame's F_rms, S_ent and actions; refuse non-finite values."""
     frame = ds.frame
     dT_hat = observer.predict(frame)
     f = frame.get_column("f_rms").to_numpy().astype(np.float64)
     s = frame.get_column("s_ent").to_numpy().astype(np.float64)
-    act = frame.select(["v_f", "n", "a_p"]).to_numpy().astype(np.float64)
+    act = frame.select(list(ACTION_LAYOUT)).to_numpy().astype(np.float64)
     if not (np.isfinite(f).all() and np.isfinite(s).all() and np.isfinite(act).all()):
         raise DataError("f_rms, s_ent or the actions contain NaN or infinite values")
     if len(frame) < config.clusters:
         raise DataError(f"dataset has {len(frame)} rows, fewer than {config.clusters} clusters")
+    return _Observations(dT_hat, f, s, act)
 
-    # Phase 1: implicit cutting states
-    oc = np.stack([f, s], 1)
-    oc_mean, oc_std = oc.mean(0), np.where(oc.std(0) > 1e-12, oc.std(0), 1.0)
+
+def _cutting_states(clf: RegimeClassifier, obs: _Observations, config: PolicyConfig) -> _CuttingStates:
+    """Phase 1: k-means on standardised [F_rms, S_ent], ``clf`` fitted to its labels, regimes by hardness."""
+    oc = np.stack([obs.f_rms, obs.s_ent], 1)
+    oc_mean, oc_std = _standardise(oc)
     z = (oc - oc_mean) / oc_std
     _, labels, inertia = kmeans(z, config.clusters, seed=config.seed, n_init=config.kmeans_restarts)
-    clf, clf_acc = train_classifier(z, labels, config.clusters, seed=config.seed,
-                                    epochs=config.classifier_epochs, hidden=config.classifier_hidden)
+    acc = fit_classifier(clf, z, labels, seed=config.seed, epochs=config.classifier_epochs)
     with torch.inference_mode():
         p = clf.probabilities(torch.as_tensor(z, dtype=torch.float32)).numpy()
+    f = obs.f_rms
+    cluster_f_rms = np.array([f[labels == k].mean() if np.any(labels == k) else 0.0
+                              for k in range(config.clusters)])
+    hardness_order = np.argsort(cluster_f_rms, kind="stable")  # softest regime first
+    return _CuttingStates(oc, oc_mean, oc_std, labels, inertia, acc, p, cluster_f_rms, hardness_order)
 
-    # Phase 2: offline IQL on the belief state
-    o = np.stack([dT_hat, f, s], 1)
-    o_mean, o_std = o.mean(0), np.where(o.std(0) > 1e-12, o.std(0), 1.0)
-    b = torch.as_tensor(np.concatenate([(o - o_mean) / o_std, p], 1), dtype=torch.float32)
-    low, high = np.asarray(config.action_low), np.asarray(config.action_high)
-    nxt, done = transitions(frame, decision_stride(config.decision_period_s, ds.hop_s))
+
+def _transitions(ds: Dataset, obs: _Observations, states: _CuttingStates, config: PolicyConfig) -> _Transitions:
+    """Phase 2's transitions: belief b_t, the action chosen after o_t (the next state's row), its reward."""
+    o = np.stack([obs.dT_hat, obs.f_rms, obs.s_ent], 1)
+    o_mean, o_std = _standardise(o)
+    b = torch.as_tensor(np.concatenate([(o - o_mean) / o_std, states.p], 1), dtype=torch.float32)
+    nxt, done = transitions(ds.frame, decision_stride(config.decision_period_s, ds.hop_s))
     # the action chosen after o_t is the one in force at the next state's window end; r_t is that window's
-    act_t, f_r, dT_r = act[nxt], f[nxt], dT_hat[nxt]
-    a = torch.as_tensor(to_normalised(act_t, low, high), dtype=torch.float32)
+    act_t, f_r, dT_r = obs.actions[nxt], obs.f_rms[nxt], obs.dT_hat[nxt]
+    a = torch.as_tensor(to_normalised(act_t, np.asarray(config.action_low), np.asarray(config.action_high)),
+                        dtype=torch.float32)
     r_phys = reward(act_t[:, 0], act_t[:, 2], f_r, dT_r, config.w_eff, config.w_safe, config.f_max_n,
                     config.dT_max_c, config.cutter_radius_mm)
     r = torch.as_tensor(config.reward_scale * r_phys, dtype=torch.float32)
-    nxt_t, done_t = torch.as_tensor(nxt), torch.as_tensor(done)
+    return _Transitions(b, a, r, r_phys, torch.as_tensor(nxt), torch.as_tensor(done), o_mean, o_std)
 
-    cluster_f_rms = np.array([f[labels == k].mean() if np.any(labels == k) else 0.0 for k in range(config.clusters)])
-    hardness_order = np.argsort(cluster_f_rms, kind="stable")  # softest regime first
-    model = DualHeadIQL(config.clusters, tuple(config.hidden))
+
+def _train_iql(model: DualHeadIQL, data: _Transitions, hardness_order: np.ndarray, config: PolicyConfig,
+               progress: Callable[[dict], None] | None) -> dict:
+    """``config.steps`` IQL updates on minibatches drawn with ``config.seed``; returns the loss curves."""
     trainer = IQLTrainer(model, gamma=config.gamma, tau=config.expectile_tau, beta=config.beta,
                          w_max=config.w_max, polyak=config.polyak, lr_v=config.lr_value,
                          lr_q=config.lr_critic, lr_pi=config.lr_actor, margin=config.margin,
@@ -186,12 +241,11 @@ def run(config: PolicyConfig, progress: Callable[[dict], None] | None = None) ->
     curves = {"step": [], "value_loss": [], "critic_loss": [], "actor_loss": []}
     acc = torch.zeros(3)
     for step in range(1, config.steps + 1):
-        i = torch.randint(len(b), (config.batch_size,), generator=gen)
-        j = nxt_t[i]
-        acc += trainer.step(b[i], a[i], r[i], b[j], done_t[i])
+        i = torch.randint(len(data.b), (config.batch_size,), generator=gen)
+        j = data.nxt[i]
+        acc += trainer.step(data.b[i], data.a[i], data.r[i], data.b[j], data.done[i])
         if step % config.log_every == 0 or step == config.steps:
-            n_acc = (step - 1) % config.log_every + 1
-            vals = (acc / n_acc).tolist()
+            vals = (acc / ((step - 1) % config.log_every + 1)).tolist()
             for key, v in zip(("value_loss", "critic_loss", "actor_loss"), vals):
                 curves[key].append(v)
             curves["step"].append(step)
@@ -199,35 +253,60 @@ def run(config: PolicyConfig, progress: Callable[[dict], None] | None = None) ->
             if progress is not None:
                 progress({"step": step, "steps": config.steps, "value_loss": vals[0],
                           "critic_loss": vals[1], "actor_loss": vals[2]})
+    return curves
 
-    # offline evaluation
+
+def run(config: PolicyConfig, progress: Callable[[dict], None] | None = None) -> dict:
+    """Train the classifier and the IQL policy, write the bundle to ``config.out``; return metrics.json.
+
+    The work runs with ``config.threads`` PyTorch threads (None: the process's count) and its initial
+    weights are drawn after ``torch.manual_seed(config.seed)``; the process's thread count and random
+    generator are left as they were.
+    """
+    check_target(Path(config.out), config.overwrite)
+    ds = load_dataset(config.dataset)
+    observer = load_observer(config.observer, expected_spec_hash=ds.feature_spec_hash)
+    with torch_threads(config.threads):
+        with seeded_torch(config.seed):  # the initial weights: the classifier's, then the IQL networks'
+            clf = RegimeClassifier(config.clusters, config.classifier_hidden)
+            model = DualHeadIQL(config.clusters, tuple(config.hidden))
+        obs = _observations(ds, observer, config)
+        states = _cutting_states(clf, obs, config)
+        data = _transitions(ds, obs, states, config)
+        curves = _train_iql(model, data, states.hardness_order, config, progress)
+        return _write_policy(config, ds, observer, clf, model, states, data, curves)
+
+
+def _write_policy(config: PolicyConfig, ds: Dataset, observer: Observer, clf: RegimeClassifier,
+                  model: DualHeadIQL, states: _CuttingStates, data: _Transitions, curves: dict) -> dict:
+    """Offline evaluation, then the bundle (config, weights, normalisation, metrics, report); returns metrics."""
+    low, high = np.asarray(config.action_low), np.asarray(config.action_high)
     model.eval()
     with torch.inference_mode():
-        pi = model.actor(b)
-        q_pi, q_beta = model.q_min(b, pi).numpy(), model.q_min(b, a).numpy()
-    q_frac = float(np.mean(q_pi > q_beta))
+        pi = model.actor(data.b)
+        q_pi, q_beta = model.q_min(data.b, pi).numpy(), model.q_min(data.b, data.a).numpy()
     mean_act = to_physical(pi.double().numpy(), low, high).mean(0)
-    constant = {"v_f": float(mean_act[0]), "n": float(mean_act[1]), "a_p": float(mean_act[2])}
+    constant = {k: float(v) for k, v in zip(ACTION_LAYOUT, mean_act)}
     cfg = {**dataclasses.asdict(config), "kind": "policy", "feature_spec_hash": ds.feature_spec_hash,
            "dataset_manifest_sha256": ds.manifest_sha256, "constant_action": constant,
            "observer_dataset_manifest_sha256": observer.config.get("dataset_manifest_sha256"),
            "belief_layout": ["dT_hat", "f_rms", "s_ent"] + [f"p_{k}" for k in range(config.clusters)],
-           "action_layout": ["v_f", "n", "a_p"]}
-    norm = {"oc_mean": oc_mean, "oc_std": oc_std, "obs_mean": o_mean, "obs_std": o_std,
+           "action_layout": list(ACTION_LAYOUT)}
+    norm = {"oc_mean": states.oc_mean, "oc_std": states.oc_std, "obs_mean": data.o_mean, "obs_std": data.o_std,
             "action_low": low, "action_high": high, "reward_scale": config.reward_scale}
-    policy = Policy(clf, model.actor, cfg, norm)
-    depth = policy.depth_per_cluster()
-    metrics = {"q_improvement_fraction": q_frac, "constant_action": constant,
-               "depth_per_cluster_mm": depth.tolist(), "cluster_sizes": np.bincount(labels).tolist(),
-               "cluster_mean_f_rms_n": cluster_f_rms.tolist(), "hardness_order": hardness_order.tolist(),
-               "kmeans_inertia": inertia, "classifier_accuracy": clf_acc, "n_transitions": len(b),
-               "steps": config.steps, "mean_reward": float(r_phys.mean()), "curves": curves}
+    depth = Policy(clf, model.actor, cfg, norm).depth_per_cluster()
+    metrics = {"q_improvement_fraction": float(np.mean(q_pi > q_beta)), "constant_action": constant,
+               "depth_per_cluster_mm": depth.tolist(), "cluster_sizes": np.bincount(states.labels).tolist(),
+               "cluster_mean_f_rms_n": states.cluster_f_rms.tolist(),
+               "hardness_order": states.hardness_order.tolist(), "kmeans_inertia": states.inertia,
+               "classifier_accuracy": states.classifier_accuracy, "n_transitions": len(data.b),
+               "steps": config.steps, "mean_reward": float(data.r_phys.mean()), "curves": curves}
     state = {f"classifier.{k}": v for k, v in clf.state_dict().items()}
     state.update(model.state_dict())
 
     def extra(folder: Path):
         if config.write_report:
-            report.policy_report(folder, metrics, curves, oc, labels, q_pi, q_beta)
+            report.policy_report(folder, metrics, curves, states.oc, states.labels, q_pi, q_beta)
 
     write_bundle(config.out, config=cfg, state=state, normalisation=norm, metrics=metrics,
                  feature_spec=ds.manifest.get("feature_spec"), overwrite=config.overwrite, extra=extra)
