@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import polars as pl
 
+from features.spec import FeatureSpec
 from training.errors import DataError, UsageError
 
 MANIFEST_KEYS = ("format", "feature_spec", "feature_spec_hash", "observer_columns")
@@ -50,7 +51,7 @@ class Dataset:
     @property
     def hop_s(self) -> float:
         """Feature hop [s]: rows of one session are this far apart (the FeatureSpec default if unrecorded)."""
-        return float((self.manifest.get("feature_spec") or {}).get("hop_s", 0.05))
+        return float((self.manifest.get("feature_spec") or {}).get("hop_s", FeatureSpec.hop_s))
 
     @property
     def observer_columns(self) -> list[str]:

@@ -29,8 +29,13 @@ def _save(fig: Figure, path: Path) -> None:
     fig.savefig(path, dpi=110)
 
 
-def observer_report(folder: Path, metrics: dict, curves: dict, truth, pred, ok, session, split_name) -> None:
-    """Write loss_curves.png, tracking.png, scatter.png, residuals.png and report.md into ``folder``."""
+def observer_report(folder: Path, metrics: dict, curves: dict, truth, pred, ok, session, split_name, *,
+                    hop_s: float) -> None:
+    """Write loss_curves.png, tracking.png, scatter.png, residuals.png and report.md into ``folder``.
+
+    ``truth``, ``pred`` [C], ``ok`` and ``session`` are per window of the split named ``split_name``
+    (all None: only the loss curves); rows of a session are ``hop_s`` [s] apart.
+    """
     fig, ax = _axes((5, 3.2))
     ax.plot(curves["epoch"], curves["train_loss"], label="train")
     ax.plot(curves["epoch"], curves["val_loss"], label="validation")
@@ -47,10 +52,10 @@ def observer_report(folder: Path, metrics: dict, curves: dict, truth, pred, ok, 
         run = sessions[np.argmax(counts)]
         sel = session == run
         fig, ax = _axes((7, 3.2))
-        k = np.arange(sel.sum()) * 0.05
+        k = np.arange(sel.sum()) * hop_s
         ax.plot(k, np.where(ok[sel], truth[sel], np.nan), label="IR label")
         ax.plot(k, pred[sel], label="observer")
-        ax.set(xlabel="time in run [s] (50 ms rows)", ylabel="dT [C]", title=f"Tracking, {split_name} run {run}")
+        ax.set(xlabel=f"time in run [s] ({hop_s * 1e3:g} ms rows)", ylabel="dT [C]", title=f"Tracking, {split_name} run {run}")
         ax.legend()
         _save(fig, folder / "tracking.png")
         t, p = truth[ok], pred[ok]

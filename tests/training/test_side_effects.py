@@ -81,7 +81,7 @@ def test_reports_select_no_matplotlib_backend(tmp_path):
         "from training import report\n"
         "m = {'modality': 'both', 'test': None, 'holdout': None, 'epochs_run': 2, 'best_val_loss': 0.5}\n"
         "report.observer_report(Path(sys.argv[1]), m, {'epoch': [1, 2], 'train_loss': [1.0, 0.5],\n"
-        "                       'val_loss': [1.1, 0.6]}, None, None, None, None, None)\n"
+        "                       'val_loss': [1.1, 0.6]}, None, None, None, None, None, hop_s=0.05)\n"
         "print('matplotlib.pyplot' in sys.modules)\n"
     )
     out = subprocess.run([sys.executable, "-c", code, str(tmp_path)], cwd=ROOT, capture_output=True, text=True,

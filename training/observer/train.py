@@ -253,10 +253,10 @@ def _write_observer(config: ObserverConfig, ds: Dataset, cols: list[str], norm: 
             return
         shown = (cut["holdout"], p_hold, "holdout") if p_hold is not None else (cut["test"], p_test, "test")
         if shown[1] is None:
-            report.observer_report(folder, metrics, curves, None, None, None, None, None)
+            report.observer_report(folder, metrics, curves, None, None, None, None, None, hop_s=ds.hop_s)
             return
         sp, pred, name = shown
-        report.observer_report(folder, metrics, curves, sp.truth, pred, sp.ok, sp.session, name)
+        report.observer_report(folder, metrics, curves, sp.truth, pred, sp.ok, sp.session, name, hop_s=ds.hop_s)
 
     write_bundle(config.out, config=full_cfg, state=net.state_dict(), normalisation=norm, metrics=metrics,
                  feature_spec=ds.manifest.get("feature_spec"), overwrite=config.overwrite, extra=extra)

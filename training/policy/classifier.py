@@ -23,7 +23,7 @@ class RegimeClassifier(nn.Module):
 
     def probabilities(self, oc: torch.Tensor) -> torch.Tensor:
         """Softmax probabilities ``p`` (batch, K)."""
-        return torch.softmax(self.net(oc), dim=-1)
+        return torch.softmax(self(oc), dim=-1)
 
 
 def fit_classifier(clf: RegimeClassifier, oc: np.ndarray, labels: np.ndarray, seed: int = 0, epochs: int = 60,
