@@ -52,7 +52,7 @@ def test_depth_head_sees_p_only():
     b2[:, :3] += 5.0  # change o only
     assert torch.equal(actor(b)[:, 2], actor(b2)[:, 2])
     assert not torch.allclose(actor(b)[:, :2], actor(b2)[:, :2])
-    assert float(actor(b).detach().abs().max()) <= 1.0
+    assert float(actor(1e3 * b).detach().abs().max()) == 1.0  # tanh: large inputs saturate at the bound, not past it
 
 
 def test_iql_step_reduces_critic_loss():
