@@ -133,7 +133,7 @@ def rig_check_cmd(rig: str, burst_s: float) -> None:
 @click.option("--duration", "duration_s", type=float, default=None, help="Stop after this many seconds.")
 def twin_daq_server_cmd(port: int, host: str, source: str, specimen: str, seed: int, duration_s: float | None):
     """Serve the twin's NI-9220 (cDAQ1Mod1, ai0..ai15) behind the NI-DAQmx gRPC service."""
-    from .devices.daq_grpc_server import TwinDaqServer
+    from .devices.twins.daq_server import TwinDaqServer
 
     try:
         srv = TwinDaqServer(port, host=host, source=source, specimen=specimen, seed=seed, lifetime_s=duration_s)
@@ -173,7 +173,7 @@ def twin_serve_cmd(specimen: str, seed: int, folder: Path, dds_domain: int, dura
       runtime register rib-04 --out /tmp/rib-04.toml
       runtime run --rig /tmp/served/rig.toml --registration /tmp/rib-04.toml --specimen rib-04 --trials 1
     """
-    from .devices.served_twin import ServedTwin
+    from .devices.twins.served import ServedTwin
 
     if folder.exists() and any(folder.iterdir()):
         click.echo(f"error: --dir {folder} is not empty", err=True)

@@ -7,14 +7,12 @@ rig's range and the command written to the PLC moves towards the target at most 
 variables through cached handles and symbol info). A lost connection stops the stream with an event and
 ``read()`` raises ``DeviceError``; a set error flag is reported in ``fault`` and as an event once.
 
-``TwinSpindlePlc`` is the twin behind the protocol: a handler for ``pyads.testserver.AdsTestServer``
-that holds the variables and lets the measured speed follow the command at the twin's acceleration.
+The twin behind this protocol (a PLC for ``pyads.testserver.AdsTestServer``) is
+``acq.devices.twins.spindle_plc.TwinSpindlePlc``; this module never imports it.
 """
 
 from __future__ import annotations
 
-import struct
-import time
 from typing import Any
 
 import numpy as np
@@ -140,69 +138,3 @@ def _check_port_answers(host: str, port: int, timeout_s: float, where: str) -> N
     except OSError as exc:
         raise DeviceError(f"{where}: spindle.address: no ADS router answers on {host}:{port} "
                           f"within {timeout_s:g} s ({exc.strerror or exc})") from None
-
-
-def wait_listening(host: str, port: int, timeout_s: float = 2.0) -> None:
-    """Block until a server started in another thread accepts TCP connections on ``host:port``.
-
-    ``AdsTestServer.start()`` returns before its thread calls ``listen()``; a client that connects at
-    once can be refused. Raises ``TimeoutError`` naming the port after ``timeout_s``.
-    """
-    import socket
-    import time
-
-    t_end = time.monotonic() + timeout_s
-    while True:
-        try:
-            with socket.create_connection((host, port), timeout=0.2):
-                return
-        except OSError:
-            if time.monotonic() > t_end:
-                raise TimeoutError(f"nothing listens on {host}:{port} after {timeout_s:g} s") from None
-            time.sleep(0.01)
-
-
-class TwinSpindlePlc:
-    """The twin's spindle controller as a PLC: an ``AdvancedHandler`` holding the three variables.
-
-    The measured speed follows the command with the twin's acceleration limit (``accel_rpm_s``), updated
-    on every ADS request; ``fault=True`` sets the error flag.
-    """
-
-    def __init__(self, *, accel_rpm_s: float = 25_000.0, var_speed_cmd: str = "GVL.fSpindleSpeedCmd",
-                 var_speed_meas: str = "GVL.fSpindleSpeedAct", var_error: str = "GVL.bSpindleError"):
-        from pyads import constants
-        from pyads.testserver.advanced_handler import AdvancedHandler, PLCVariable
-
-        plc = self
-
-        class _Handler(AdvancedHandler):
-            def handle_request(self, request):
-                plc._advance()
-                return super().handle_request(request)
-
-        self.handler = _Handler()
-        self.accel_rpm_s = float(accel_rpm_s)
-        self.names = (var_speed_cmd, var_speed_meas, var_error)
-        self._vars = {name: PLCVariable(name, value, ads_type, sym)
-                      for name, value, ads_type, sym in ((var_speed_cmd, 0.0, constants.ADST_REAL32, "REAL"),
-                                                         (var_speed_meas, 0.0, constants.ADST_REAL32, "REAL"),
-                                                         (var_error, False, constants.ADST_BIT, "BOOL"))}
-        for v in self._vars.values():
-            self.handler.add_variable(v)
-        self._t = time.monotonic()  # the PLC's own cycle clock (the twin hardware, not the session)
-
-    def _advance(self) -> None:
-        now = time.monotonic()
-        dt, self._t = now - self._t, now
-        cmd = struct.unpack("<f", self._vars[self.names[0]].value)[0]
-        meas = struct.unpack("<f", self._vars[self.names[1]].value)[0]
-        step = self.accel_rpm_s * dt
-        self._vars[self.names[1]].value = struct.pack("<f", meas + float(np.clip(cmd - meas, -step, step)))
-
-    @property
-    def measured_rpm(self) -> float:
-        return struct.unpack("<f", self._vars[self.names[1]].value)[0]
-
-    def set_fault(self, on: bool = True) -> None:
-        self._vars[self.names[2]].value = struct.pack("<?", bool(on))

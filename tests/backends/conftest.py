@@ -15,7 +15,7 @@ def channels():
 
 @pytest.fixture
 def sine_server():
-    from acq.devices.daq_grpc_server import TwinDaqServer
+    from acq.devices.twins.daq_server import TwinDaqServer
 
     with TwinDaqServer(source="sine", lifetime_s=20) as srv:
         yield srv

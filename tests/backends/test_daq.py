@@ -7,8 +7,8 @@ import pytest
 
 from acq.clock import WallClock
 from acq.devices.base import DeviceError
-from acq.devices.daq_grpc_server import LSB_V, SineSource, TwinDaqServer
 from acq.devices.daq_nidaqmx import NidaqmxDaq
+from acq.devices.twins.daq_server import LSB_V, SineSource, TwinDaqServer
 
 
 def _collect(daq, seconds, during=None):

@@ -64,7 +64,7 @@ def test_rig_check_of_a_bad_file_exits_2_naming_the_key(tmp_path):
 
 
 def test_rig_check_and_a_recording_through_the_twin_daq_server(tmp_path):
-    from acq.devices.daq_grpc_server import TwinDaqServer
+    from acq.devices.twins.daq_server import TwinDaqServer
     from acq.real_rig import RigFromFile
     from acq.recorder import RecordConfig, record
 
@@ -86,7 +86,7 @@ def test_unplugged_daq_mid_recording_keeps_a_valid_incomplete_session(tmp_path):
     """The DAQ server goes away 1 s into a 4 s recording: the session closes as incomplete, exit 1,
     with the loss in the log and the events; what was recorded stays valid."""
     from acq.cli import main as acq_cli
-    from acq.devices.daq_grpc_server import TwinDaqServer
+    from acq.devices.twins.daq_server import TwinDaqServer
     from schemas import open_session
 
     text = (RIGS / "twin.toml").read_text()

@@ -15,9 +15,9 @@ from acq.devices.robot_dds import (  # noqa: E402
     JointState,
     LBRJointPositionCommand,
     Time,
-    TwinRobotNode,
     dds_topic,
 )
+from acq.devices.twins.robot_node import TwinRobotNode  # noqa: E402
 
 pytestmark = pytest.mark.xdist_group("dds")  # fixed DDS domains: one worker
 

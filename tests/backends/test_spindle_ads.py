@@ -7,7 +7,8 @@ from pyads.testserver import AdsTestServer  # noqa: E402
 
 from acq.clock import WallClock  # noqa: E402
 from acq.devices.base import DeviceError  # noqa: E402
-from acq.devices.spindle_ads import AdsSpindle, TwinSpindlePlc, wait_listening  # noqa: E402
+from acq.devices.spindle_ads import AdsSpindle  # noqa: E402
+from acq.devices.twins.spindle_plc import TwinSpindlePlc, wait_listening  # noqa: E402
 
 pytestmark = pytest.mark.xdist_group("ads")  # the ADS test server listens on the fixed port 48898: one worker
 
