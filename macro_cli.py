@@ -1,4 +1,7 @@
-"""``macro``: the umbrella command; mounts every package's CLI (``macro acq record`` = ``acq record``)."""
+"""``macro``: the umbrella command; mounts every package's CLI (``macro acq record`` = ``acq record``).
+
+Exit codes as every command of the suite (``schemas.cli``): 0 ok, 1 failure, 2 usage.
+"""
 
 from __future__ import annotations
 
@@ -8,8 +11,10 @@ from pathlib import Path
 
 import click
 
+from schemas.cli import SuiteGroup, suite_group
 
-class _Lazy(click.Group):
+
+class _Lazy(SuiteGroup):
     """Mounts sub-CLIs on first use so ``macro --help`` stays fast."""
 
     SUBS = {"acq": "acq.cli", "features": "features.cli", "train": "training.cli", "runtime": "runtime.cli"}
@@ -34,7 +39,7 @@ class _Lazy(click.Group):
         return super().get_command(ctx, name)
 
 
-@click.group(cls=_Lazy, context_settings={"help_option_names": ["-h", "--help"]})
+@suite_group(cls=_Lazy)
 def main() -> None:
     """RL-MACRO: record, build datasets, train and run closed-loop bone milling, on the twin or a rig.
 
@@ -45,8 +50,9 @@ def main() -> None:
 
 
 @main.command("demo")
-@click.option("--out", type=click.Path(path_type=Path), default=Path("data/demo"), show_default=True)
-@click.option("--workers", type=int, default=2, show_default=True, help="Parallel processes for recording.")
+@click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=Path("data/demo"), show_default=True)
+@click.option("--workers", type=click.IntRange(min=1), default=2, show_default=True,
+              help="Parallel processes for recording.")
 @click.option("--no-skull", is_flag=True, help="Leave out the skull trial.")
 def demo_cmd(out, workers, no_skull):
     """Run the whole suite on the twin and write a report (Markdown, PNG, HTML).
@@ -63,7 +69,7 @@ def demo_cmd(out, workers, no_skull):
     from macro_demo import DemoConfig, run
 
     t0 = time.monotonic()
-    cfg = DemoConfig(out=out, workers=max(1, workers), skull=None if no_skull else DemoConfig.skull)
+    cfg = DemoConfig(out=out, workers=workers, skull=None if no_skull else DemoConfig.skull)
     report = run(cfg, say=lambda s: click.echo(f"{time.monotonic() - t0:7.1f} s  {s}", err=True))
     click.echo(str(report))
 

@@ -1,10 +1,9 @@
-"""``acq``: record, inspect and repair sessions. Exit codes: 0 ok, 1 data fault, 2 bad usage."""
+"""``acq``: record, inspect and repair sessions. Exit codes (``schemas.cli``): 0 ok, 1 failure, 2 usage."""
 
 from __future__ import annotations
 
 import csv
 import json
-import sys
 from pathlib import Path
 
 import click
@@ -12,17 +11,16 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from schemas import SessionFormatError
+from schemas.cli import LazyProgress, register_error, suite_group, usage_errors
+from schemas.errors import DataError, UsageError
 
-from .recorder import RecordConfig, ScheduleStep, UsageError, record
+from . import recorder
+from .recorder import RecordConfig, ScheduleStep, record
+
+register_error(recorder.UsageError, 2)  # until acq.recorder.UsageError is a schemas.errors.UsageError
 
 err = Console(stderr=True, soft_wrap=True)
 out = Console()
-
-
-def fail(message: str, code: int) -> None:
-    click.echo(f"error: {message}", err=True)  # one unwrapped line, for people and scripts
-    sys.exit(code)
 
 
 def read_schedule(path: Path) -> tuple[ScheduleStep, ...]:
@@ -38,7 +36,7 @@ def read_schedule(path: Path) -> tuple[ScheduleStep, ...]:
         raise UsageError(f"schedule {path}: each row needs numeric t_s, v_f, n, a_p ({exc})") from None
 
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@suite_group()
 def main() -> None:
     """Record synchronized force, sound, IR, robot and spindle streams into sessions.
 
@@ -74,35 +72,34 @@ def record_cmd(rig, specimen, protocol, v_f, n, a_p, duration, seed, realtime, s
       acq record --specimen rib-01 --vf 3 --n 20000 --ap 1.0 --duration 20 --out data/sessions
       acq record --specimen rib-02 --schedule steps.csv --realtime --out data/sessions
     """
-    try:
-        steps = read_schedule(schedule) if schedule else ()
+    steps = read_schedule(schedule) if schedule else ()
+    with usage_errors():
         cfg = RecordConfig(out=out, specimen=specimen, rig=rig, protocol=protocol, v_f=v_f, n=n, a_p=a_p,
                            duration_s=duration, seed=seed, realtime=realtime, schedule=steps,
                            session_id=session_id, overwrite=overwrite)
-        if quiet:
-            result = record(cfg)
-        else:
-            with Progress(TextColumn("[bold]recording"), BarColumn(), TextColumn("{task.description}"),
-                          TimeElapsedColumn(), console=err, transient=True) as bar:
-                task = bar.add_task("", total=1.0)
-
-                def show(p):
-                    bar.update(task, completed=p.elapsed_s / max(p.duration_s, 1e-9),
-                               description=f"{p.elapsed_s:6.1f}/{p.duration_s:.1f} s  {p.samples:,} samples  "
-                                           f"{p.drops} drops  {p.mb_written:.1f} MB")
-
-                result = record(cfg, progress=show)
-    except UsageError as exc:
-        fail(str(exc), 2)
+    result = record(cfg) if quiet else _record_with_progress(cfg)
     m = result.manifest
     if result.error:
-        fail(f"{result.error} (session kept at {result.path}; run `acq recover {result.path}`)", 1)
+        raise DataError(f"{result.error} (session kept at {result.path}; run `acq recover {result.path}`)")
     c = m.counters["samples"]
     err.print(f"{m.status}: {m.duration_s:.2f} s, force {c.get('force', 0):,} samples, IR {c.get('ir', 0)} frames, "
               f"robot {c.get('robot', 0)} states, drops {sum(m.counters['drops'].values())}", highlight=False)
     click.echo(str(result.path))
     if result.stopped_early:
-        sys.exit(1)
+        raise click.exceptions.Exit(1)
+
+
+def _record_with_progress(cfg: RecordConfig):
+    with Progress(TextColumn("[bold]recording"), BarColumn(), TextColumn("{task.description}"),
+                  TimeElapsedColumn(), console=err, transient=True) as bar:
+        task = bar.add_task("", total=1.0)
+
+        def show(p):
+            bar.update(task, completed=p.elapsed_s / max(p.duration_s, 1e-9),
+                       description=f"{p.elapsed_s:6.1f}/{p.duration_s:.1f} s  {p.samples:,} samples  "
+                                   f"{p.drops} drops  {p.mb_written:.1f} MB")
+
+        return record(cfg, progress=show)
 
 
 @main.command("campaign")
@@ -131,23 +128,21 @@ def campaign_cmd(grid, specimens, out, seed, workers, duration, limit, every, ho
     try:
         hold_s = tuple(float(x) for x in hold.split(","))
     except ValueError:
-        fail(f"--hold must be LO,HI in seconds, got {hold!r}", 2)
-    try:
+        raise UsageError(f"--hold must be LO,HI in seconds, got {hold!r}") from None
+    with usage_errors():
         cfg = CampaignConfig(out=out, specimens=tuple(s.strip() for s in specimens.split(",") if s.strip()),
                              grid=grid, seed=seed, workers=max(1, workers), duration_s=duration, limit=limit,
                              every=every, hold_s=hold_s)
         total = len(plan(cfg))
-        with Progress(TextColumn("[bold]campaign"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
-                      TextColumn("{task.description}"), TimeElapsedColumn(), console=err) as bar:
-            task = bar.add_task("", total=total)
-            results = run_campaign(cfg, lambda sid, st: bar.update(task, advance=1, description=sid))
-    except UsageError as exc:
-        fail(str(exc), 2)
+    with LazyProgress(TextColumn("[bold]campaign"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
+                      TextColumn("{task.description}"), TimeElapsedColumn(), console=err, total=total) as bar:
+        results = run_campaign(cfg, lambda sid, st: bar.update(advance=1, description=sid))
     failed = {k: v for k, v in results.items() if not v.startswith("complete")}
     err.print(f"{len(results) - len(failed)} of {len(results)} sessions complete in {out}")
     for k, v in failed.items():
         err.print(f"  {k}: {v}", highlight=False)
-    sys.exit(1 if failed else 0)
+    if failed:
+        raise click.exceptions.Exit(1)
 
 
 @main.command("info")
@@ -162,10 +157,7 @@ def info_cmd(session, as_json):
     """
     from .inspect import format_json, session_info
 
-    try:
-        info = session_info(session)
-    except SessionFormatError as exc:
-        fail(str(exc), 1)
+    info = session_info(session)
     if as_json:
         click.echo(format_json(info))
         return
@@ -197,9 +189,9 @@ def check_cmd(session):
     for c in rep.checks:
         err.print(f"[green]ok[/] {c}", highlight=False)
     if not rep.ok:
-        for f in rep.faults:
+        for f in rep.faults[1:]:
             err.print(f"[red]fault[/] {f}", highlight=False)
-        fail(rep.faults[0], 1)
+        raise DataError(rep.faults[0])
     click.echo(f"{session}: ok")
 
 
@@ -214,10 +206,7 @@ def recover_cmd(session):
     """
     from .inspect import recover_session
 
-    try:
-        res = recover_session(session)
-    except SessionFormatError as exc:
-        fail(str(exc), 1)
+    res = recover_session(session)
     m = res.manifest
     err.print(f"recovered {m.session_id}: {m.duration_s:.2f} s, {res.derived_counts}", highlight=False)
     click.echo(str(res.path))
@@ -236,7 +225,8 @@ def twin_report_cmd(out, seed):
     from .twin_report import twin_report
 
     Path(out).parent.mkdir(parents=True, exist_ok=True)
-    twin_report(Path(out), seed=seed)
+    with usage_errors():
+        twin_report(Path(out), seed=seed)
     click.echo(str(out))
 
 

@@ -7,7 +7,6 @@
 
 from __future__ import annotations
 
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -15,9 +14,12 @@ from pathlib import Path
 import click
 import numpy as np
 
+from schemas.cli import error_message, suite_group
+from schemas.errors import UsageError
+
 from .clock import WallClock
 from .devices.base import DeviceError
-from .rigfile import RigFileError, load_rig_file
+from .rigfile import load_rig_file
 
 
 @dataclass
@@ -94,27 +96,34 @@ def _describe(dev, backend: str, items: list, elapsed: float, clock) -> CheckRow
     return CheckRow("robot", backend, f"{rate:.0f} Hz", "q " + " ".join(f"{v:+.2f}" for v in q[-1]) + " rad", lat)
 
 
-@click.group("rig")
+@suite_group("rig")
 def rig_group() -> None:
-    """Rig files: check that every device of a rig answers."""
+    """Rig files: check that every device of a rig answers.
+
+    \b
+    Example:
+      acq rig check data/rigs/paper.toml
+    """
 
 
 @rig_group.command("check")
 @click.argument("rig", type=click.Path(dir_okay=False))
 @click.option("--burst", "burst_s", type=float, default=0.5, show_default=True, help="Seconds to read [s].")
 def rig_check_cmd(rig: str, burst_s: float) -> None:
-    """Connect to each device of RIG, read a short burst, print rates, ranges and latency."""
+    """Connect to each device of RIG, read a short burst, print rates, ranges and latency.
+
+    Exit 1 names the device that failed and its rig-file key; exit 2: the rig file is invalid.
+
+    \b
+    Example:
+      acq rig check data/rigs/paper.toml --burst 1.0
+    """
     from rich.console import Console
     from rich.table import Table
 
-    try:
-        rows = check_rig(rig, burst_s)
-    except RigFileError as exc:
-        click.echo(f"error: {exc}", err=True)
-        sys.exit(2)
-    except DeviceError as exc:
-        click.echo(f"error: {exc}", err=True)
-        sys.exit(1)
+    if not burst_s > 0:
+        raise UsageError(f"--burst must be positive, got {burst_s:g}")
+    rows = check_rig(rig, burst_s)
     table = Table(title=f"rig {rig}")
     for col in ("device", "backend", "rate", "ranges", "latency"):
         table.add_column(col)
@@ -132,15 +141,20 @@ def rig_check_cmd(rig: str, burst_s: float) -> None:
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--duration", "duration_s", type=float, default=None, help="Stop after this many seconds.")
 def twin_daq_server_cmd(port: int, host: str, source: str, specimen: str, seed: int, duration_s: float | None):
-    """Serve the twin's NI-9220 (cDAQ1Mod1, ai0..ai15) behind the NI-DAQmx gRPC service."""
+    """Serve the twin's NI-9220 (cDAQ1Mod1, ai0..ai15) behind the NI-DAQmx gRPC service.
+
+    \b
+    Example:
+      acq twin-daq-server --port 31763 --source twin --duration 600 &
+      acq rig check data/rigs/twin.toml   # with [daq] backend = "nidaqmx", address = "127.0.0.1:31763"
+    """
     from .devices.twins.daq_server import TwinDaqServer
 
     try:
         srv = TwinDaqServer(port, host=host, source=source, specimen=specimen, seed=seed, lifetime_s=duration_s)
         srv.start()
     except (OSError, ValueError, RuntimeError) as exc:
-        click.echo(f"error: twin DAQ server on {host}:{port}: {exc}", err=True)
-        sys.exit(2)
+        raise UsageError(f"twin DAQ server on {host}:{port}: {error_message(exc)}") from None
     click.echo(f"serving the twin NI-9220 as cDAQ1Mod1 on {srv.address} (NI-DAQmx gRPC); Ctrl-C stops", err=True)
     try:
         while not srv.wait(0.5):
@@ -176,14 +190,12 @@ def twin_serve_cmd(specimen: str, seed: int, folder: Path, dds_domain: int, dura
     from .devices.twins.served import ServedTwin
 
     if folder.exists() and any(folder.iterdir()):
-        click.echo(f"error: --dir {folder} is not empty", err=True)
-        sys.exit(2)
+        raise UsageError(f"--dir {folder} is not empty")
     try:
         served = ServedTwin(specimen, folder / "frames", seed=seed, dds_domain=dds_domain,
                             lifetime_s=duration_s).start()
     except (OSError, ValueError) as exc:
-        click.echo(f"error: cannot serve the twin: {exc}", err=True)
-        sys.exit(2)
+        raise UsageError(f"cannot serve the twin: {error_message(exc)}") from None
     try:
         rig = folder / "rig.toml"
         rig.write_text(served.rig_file_text())

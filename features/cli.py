@@ -1,26 +1,23 @@
-"""``features``: build training datasets from sessions and look at them. Exit 0 ok, 1 data fault, 2 usage."""
+"""``features``: build training datasets from sessions and look at them. Exit 0 ok, 1 failure, 2 usage."""
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import click
 import numpy as np
 from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsedColumn
 from rich.table import Table
+
+from schemas.cli import LazyProgress, error_message, suite_group, usage_errors
+from schemas.errors import DataError, UsageError
 
 err = Console(stderr=True, soft_wrap=True)
 out = Console()
 
 
-def fail(message: str, code: int) -> None:
-    click.echo(f"error: {message}", err=True)  # one unwrapped line, for people and scripts
-    sys.exit(code)
-
-
-@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@suite_group()
 def main() -> None:
     """Feature windows (F_rms, spectral entropy, descriptors) and IR labels as training datasets.
 
@@ -48,22 +45,20 @@ def build_cmd(sessions, out, spec_file, workers):
     from .spec import FeatureSpec
 
     if not Path(sessions).exists():
-        fail(f"sessions folder {sessions} does not exist", 2)
+        raise UsageError(f"sessions folder {sessions} does not exist")
     try:
         spec = FeatureSpec.load(spec_file) if spec_file else FeatureSpec()
     except (OSError, ValueError) as exc:
-        fail(f"spec {spec_file}: {exc}", 2)
+        raise UsageError(f"spec {spec_file}: {error_message(exc)}") from None
     total = len(find_sessions(sessions))
     if total == 0:
-        fail(f"no sessions (folders with session.json) under {sessions}", 2)
-    cfg = BuildConfig(sessions=Path(sessions), out=Path(out), spec=spec, workers=max(1, workers))
-    try:
-        with Progress(TextColumn("[bold]features"), BarColumn(), MofNCompleteColumn(),
-                      TextColumn("{task.description}"), TimeElapsedColumn(), console=err) as bar:
-            task = bar.add_task("", total=total)
-            report = build_dataset(cfg, lambda name, st: bar.update(task, advance=1, description=f"{st} {name}"))
-    except ValueError as exc:
-        fail(str(exc), 2)
+        raise UsageError(f"no sessions (folders with session.json) under {sessions}")
+    with usage_errors():
+        cfg = BuildConfig(sessions=Path(sessions), out=Path(out), spec=spec, workers=max(1, workers))
+    with usage_errors(), LazyProgress(TextColumn("[bold]features"), BarColumn(), MofNCompleteColumn(),
+                                      TextColumn("{task.description}"), TimeElapsedColumn(), console=err,
+                                      total=total) as bar:
+        report = build_dataset(cfg, lambda name, st: bar.update(advance=1, description=f"{st} {name}"))
     err.print(f"{len(report.built)} built, {len(report.kept)} unchanged, {len(report.skipped)} skipped; "
               f"{report.rows:,} rows in {out}", highlight=False)
     if report.latency_s:
@@ -73,7 +68,8 @@ def build_cmd(sessions, out, spec_file, workers):
     for name, why in report.skipped.items():
         err.print(f"[yellow]skipped[/] {name}: {why}", highlight=False)
     click.echo(str(out))
-    sys.exit(1 if report.skipped else 0)
+    if report.skipped:
+        raise click.exceptions.Exit(1)
 
 
 @main.command("info")
@@ -90,7 +86,7 @@ def info_cmd(dataset):
     try:
         manifest, df = load_dataset(dataset)
     except FileNotFoundError as exc:
-        fail(str(exc), 1)
+        raise DataError(error_message(exc)) from None
     out.print(f"[bold]{dataset}[/]  {df.height:,} rows, {df['session_id'].n_unique()} sessions, "
               f"FeatureSpec {manifest['feature_spec_hash']}")
     t = Table("specimen", "sessions", "rows", "label coverage")

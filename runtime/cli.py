@@ -1,6 +1,7 @@
 """``runtime`` command line: thin click layer, options -> frozen config -> ``run(config)``.
 
-Exit codes: 0 ok, 1 data fault (bundle refused or unreadable, trial data), 2 usage (bad options).
+Exit codes (``schemas.cli``): 0 ok, 1 failure (bundle refused or unreadable, trial data, a trial that
+did not complete or ended in a fault), 2 usage (bad options).
 """
 
 from __future__ import annotations
@@ -11,21 +12,26 @@ from pathlib import Path
 
 import click
 
+from schemas.cli import error_message, register_error, suite_group, usage_errors
+from schemas.errors import DataError, UsageError
+
 from .config import ServoConfig, TrialConfig
 
-
-class _Fail(click.ClickException):
-    def __init__(self, message: str, code: int):
-        super().__init__(message)
-        self.exit_code = code
-
-    def show(self, file=None):
-        click.echo(f"error: {self.message}", err=True)
+# until runtime.trial's errors are schemas.errors subclasses (then these are no-ops); by name, so that
+# `runtime --help` does not import the trial machinery
+register_error("runtime.trial:RuntimeUsageError", 2)
+register_error("runtime.trial:RuntimeDataError", 1)
 
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@suite_group()
 def main():
-    """Closed-loop trials on a rig (paper sec. IV-C, Algorithm 2) and their paired comparison."""
+    """Closed-loop trials on a rig (paper sec. IV-C, Algorithm 2) and their paired comparison.
+
+    \b
+    Example:
+      runtime run --specimen rib-02 --policy models/policy --observer models/observer --trials 3
+      runtime compare data/trials
+    """
 
 
 @main.command()
@@ -66,31 +72,44 @@ def run(rig, registration, specimen, policy_path, observer_path, trials, out, co
       runtime run --specimen skull-a --protocol spiral --trials 1 --out data/trials
       runtime run --rig data/rigs/paper.toml --registration rib-07.toml --specimen rib-07 --trials 1
     """
-    from .trial import RuntimeDataError, RuntimeUsageError
-    from .trial import run as run_trials
+    from . import trial
 
-    try:
+    with usage_errors():
         cfg = TrialConfig(policy=policy_path, observer=observer_path, out=out, specimen=specimen, rig=rig,
                           trials=trials, constant=constant, protocol=protocol, seed=seed, decision_hz=decision_hz,
                           servo=ServoConfig(rate_hz=servo_hz), max_duration_s=max_duration, realtime=realtime,
                           overwrite=overwrite, registration=registration, constant_from=constant_from)
-    except ValueError as exc:
-        raise _Fail(str(exc), 2) from None
     for p, name in ((policy_path, "--policy"), (observer_path, "--observer")):
         if not Path(p).is_dir():
-            raise _Fail(f"{name} {p} is not a bundle folder", 2)
+            raise UsageError(f"{name} {p} is not a bundle folder")
+    failed = trial_failures(trial.run(cfg, progress=_show_trial))
+    for line in failed:
+        click.echo(line, err=True)
+    if failed:
+        raise click.exceptions.Exit(1)
 
-    def show(s):
-        click.echo(f"{s['session']}: {'completed' if s['completed'] else s['end_reason']}, "
-                   f"max F {s['max_force']:.1f} N, max dT {s['max_dT'] if s['max_dT'] is None else round(s['max_dT'], 1)} C, "
-                   f"return {s['return']:.1f}, {s['duration_s']:.1f} s, {len(s['interventions'])} interventions")
 
-    try:
-        run_trials(cfg, progress=show)
-    except RuntimeUsageError as exc:
-        raise _Fail(str(exc), 2) from None
-    except (RuntimeDataError, OSError) as exc:
-        raise _Fail(str(exc), 1) from None
+def _show_trial(s: dict) -> None:
+    max_dT = s["max_dT"] if s["max_dT"] is None else round(s["max_dT"], 1)
+    click.echo(f"{s['session']}: {'completed' if s['completed'] else s['end_reason']}, "
+               f"max F {s['max_force']:.1f} N, max dT {max_dT} C, "
+               f"return {s['return']:.1f}, {s['duration_s']:.1f} s, {len(s['interventions'])} interventions")
+
+
+def trial_failures(summaries: list[dict]) -> list[str]:
+    """One line ``trial <session>: <fault or status>`` per trial whose session is not complete or that
+    ended in a fault (a summary without ``session_status`` / ``fault`` counts as complete, no fault).
+
+    >>> trial_failures([{"session": "a"}, {"session": "b", "session_status": "incomplete", "fault": None},
+    ...                 {"session": "c", "session_status": "complete", "fault": "retract: force_limit"}])
+    ['trial b: incomplete', 'trial c: retract: force_limit']
+    """
+    lines = []
+    for s in summaries:
+        status, fault = s.get("session_status", "complete"), s.get("fault")
+        if status != "complete" or fault is not None:
+            lines.append(f"trial {s.get('session', '?')}: {fault if fault is not None else status}")
+    return lines
 
 
 @main.command()
@@ -122,10 +141,10 @@ def compare(trials_dir, constant_dir, protocol, as_json, figures):
         if protocol is not None:
             pairs = [p for p in pairs if p[0]["protocol"] == protocol]
     except (FileNotFoundError, json.JSONDecodeError, KeyError) as exc:
-        raise _Fail(f"cannot read trials: {exc}", 1) from None
+        raise DataError(f"cannot read trials: {exc}") from None
     if not pairs:
         where = f"{trials_dir}" + (f" (protocol {protocol})" if protocol else "")
-        raise _Fail(f"no learned/constant pairs under {where}", 1)
+        raise DataError(f"no learned/constant pairs under {where}")
     res = paired_stats(pairs)
     click.echo(json.dumps(res, indent=2) if as_json else format_table(res))
     if not as_json:
@@ -162,30 +181,29 @@ def register(specimen, out, check_path, overwrite):
     from .registration import RegistrationError, SpecimenRegistration, load_registration
 
     if (check_path is None) == (specimen is None):
-        raise _Fail("give either SPECIMEN (with --out) or --check FILE", 2)
+        raise UsageError("give either SPECIMEN (with --out) or --check FILE")
     if check_path is not None:
         try:
             reg = load_registration(check_path)
         except RegistrationError as exc:
-            raise _Fail(str(exc), 2) from None
+            raise UsageError(str(exc)) from None
         shape = (f"width {reg.width_mm:g} mm" if reg.kind == "rib" else
                  f"{reg.contour_samples.shape[1]} contour samples, clearance up to {reg.max_clearance_mm():.2f} mm")
         click.echo(f"{check_path}: ok: {reg.kind} {reg.specimen}, origin {list(reg.origin_mm)} mm, {shape}, "
                    f"nominal path {reg.nominal_path_mm():.0f} mm")
         return
     if out is None:
-        raise _Fail("--out FILE is needed to write a registration", 2)
+        raise UsageError("--out FILE is needed to write a registration")
     from acq.devices.twin import TwinRig
 
     try:
-        reg = SpecimenRegistration.from_twin(TwinRig(specimen, protocol="closed_loop").plant, specimen)
-        reg.save(out, overwrite=overwrite)
-    except ValueError as exc:
-        raise _Fail(str(exc), 2) from None
+        with usage_errors():
+            reg = SpecimenRegistration.from_twin(TwinRig(specimen, protocol="closed_loop").plant, specimen)
+            reg.save(out, overwrite=overwrite)
     except FileExistsError:
-        raise _Fail(f"{out} exists (use --overwrite to replace it)", 2) from None
+        raise UsageError(f"{out} exists (use --overwrite to replace it)") from None
     except OSError as exc:
-        raise _Fail(f"cannot write {out}: {exc}", 1) from None
+        raise DataError(f"cannot write {out}: {error_message(exc)}") from None
     click.echo(f"wrote {out} ({reg.kind} {specimen})")
 
 

@@ -1,52 +1,46 @@
 """``train`` command line: thin click layer, options -> frozen config -> ``run(config)``.
 
-Exit codes: 0 success, 1 data fault (missing dataset.json, missing columns, no label_ok rows,
+Exit codes (``schemas.cli``): 0 success, 1 data fault (missing dataset.json, missing columns, no label_ok rows,
 mismatched FeatureSpec), 2 usage error (unknown holdout specimen, existing bundle without
 ``--overwrite``, bad option values).
 """
 
 from __future__ import annotations
 
-import sys
 from contextlib import contextmanager
 from pathlib import Path
 
 import click
 from rich.console import Console
-from rich.progress import BarColumn, Progress, TextColumn
+from rich.progress import BarColumn, TextColumn
 
-from training.errors import DataError, UsageError
+from schemas.cli import LazyProgress, register_error, suite_group
+from training import errors
+
+# until training.errors' UsageError / DataError are schemas.errors subclasses (then these are no-ops)
+register_error(errors.UsageError, 2)
+register_error(errors.DataError, 1)
 
 console = Console(stderr=True)
 
 
 @contextmanager
-def _errors():
-    try:
-        yield
-    except UsageError as exc:
-        click.echo(f"error: {exc}", err=True)
-        sys.exit(2)
-    except DataError as exc:
-        click.echo(f"error: {exc}", err=True)
-        sys.exit(1)
-
-
-@contextmanager
 def _progress(label: str, total: int, fmt):
-    with Progress(TextColumn(label), BarColumn(), TextColumn("{task.completed}/{task.total}"),
-                  TextColumn("{task.fields[info]}"), console=console, transient=False) as bar:
-        task = bar.add_task(label, total=total, info="")
-
-        def update(ev: dict):
-            bar.update(task, completed=ev.get("epoch", ev.get("step")), info=fmt(ev))
-
-        yield update
+    """A progress callback for ``run``; the bar appears with the first epoch or step (not for a refused run)."""
+    with LazyProgress(TextColumn(label), BarColumn(), TextColumn("{task.completed}/{task.total}"),
+                      TextColumn("{task.fields[info]}"), console=console, total=total, info="") as bar:
+        yield lambda ev: bar.update(completed=ev.get("epoch", ev.get("step")), info=fmt(ev))
 
 
-@click.group()
+@suite_group()
 def main():
-    """Train the RL-MACRO temperature observer and IQL policy from a features dataset."""
+    """Train the RL-MACRO temperature observer and IQL policy from a features dataset.
+
+    \b
+    Example:
+      train observer data/datasets/ribs --out models/observer --holdout-specimen rib-03
+      train policy data/datasets/ribs --observer models/observer --out models/policy
+    """
 
 
 @main.command()
@@ -62,24 +56,29 @@ def main():
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--overwrite", is_flag=True, help="Replace an existing bundle.")
 def observer(dataset, out, holdout_specimen, modality, ablation, epochs, history, seed, overwrite):
-    """Fit the CNN-LSTM observer on DATASET and write a bundle with report."""
+    """Fit the CNN-LSTM observer on DATASET and write a bundle with report.
+
+    \b
+    Examples:
+      train observer data/datasets/ribs --out models/observer --holdout-specimen rib-03
+      train observer data/datasets/ribs --ablation --out models/ablation --epochs 10
+    """
     from training.observer.train import ObserverConfig, run
     from training.report import ablation_table
 
     modalities = ["both", "force", "sound"] if ablation else [modality]
     results = {}
-    with _errors():
-        for mod in modalities:
-            target = out / mod if ablation else out
-            cfg = ObserverConfig(dataset=str(dataset), out=str(target), modality=mod,
-                                 holdout_specimen=holdout_specimen, epochs=epochs, history=history,
-                                 seed=seed, overwrite=overwrite)
-            with _progress(f"observer ({mod}) epoch", epochs,
-                           lambda e: f"train {e['train_loss']:.4f} val {e['val_loss']:.4f}") as upd:
-                results[mod] = run(cfg, progress=upd)
-            t = results[mod]["test"]
-            click.echo(f"{mod}: wrote {target} (test R^2 {t['r2']:.3f}, MAE {t['mae']:.3f} C)" if t
-                       else f"{mod}: wrote {target}")
+    for mod in modalities:
+        target = out / mod if ablation else out
+        cfg = ObserverConfig(dataset=str(dataset), out=str(target), modality=mod,
+                             holdout_specimen=holdout_specimen, epochs=epochs, history=history,
+                             seed=seed, overwrite=overwrite)
+        with _progress(f"observer ({mod}) epoch", epochs,
+                       lambda e: f"train {e['train_loss']:.4f} val {e['val_loss']:.4f}") as upd:
+            results[mod] = run(cfg, progress=upd)
+        t = results[mod]["test"]
+        click.echo(f"{mod}: wrote {target} (test R^2 {t['r2']:.3f}, MAE {t['mae']:.3f} C)" if t
+                   else f"{mod}: wrote {target}")
     if ablation:
         Console().print(ablation_table(results))
 
@@ -119,14 +118,13 @@ def policy(dataset, observer_path, out, steps, clusters, gamma, beta, expectile,
     """
     from training.policy.train import PolicyConfig, run
 
-    with _errors():
-        cfg = PolicyConfig(dataset=str(dataset), observer=str(observer_path), out=str(out), steps=steps,
-                           clusters=clusters, gamma=gamma, beta=beta, expectile_tau=expectile,
-                           decision_period_s=decision_period, w_safe=w_safe, margin=diversity_margin,
-                           lambda_ap=diversity_weight, diversity=diversity, seed=seed, overwrite=overwrite)
-        with _progress("IQL update", steps,
-                       lambda e: f"V {e['value_loss']:.4f} Q {e['critic_loss']:.4f} pi {e['actor_loss']:.4f}") as upd:
-            m = run(cfg, progress=upd)
+    cfg = PolicyConfig(dataset=str(dataset), observer=str(observer_path), out=str(out), steps=steps,
+                       clusters=clusters, gamma=gamma, beta=beta, expectile_tau=expectile,
+                       decision_period_s=decision_period, w_safe=w_safe, margin=diversity_margin,
+                       lambda_ap=diversity_weight, diversity=diversity, seed=seed, overwrite=overwrite)
+    with _progress("IQL update", steps,
+                   lambda e: f"V {e['value_loss']:.4f} Q {e['critic_loss']:.4f} pi {e['actor_loss']:.4f}") as upd:
+        m = run(cfg, progress=upd)
     c = m["constant_action"]
     click.echo(f"wrote {out}: q_improvement_fraction {m['q_improvement_fraction']:.3f}; constant baseline "
                f"v_f {c['v_f']:.2f} mm/s, n {c['n']:.0f} rpm, a_p {c['a_p']:.2f} mm; depth per regime "
