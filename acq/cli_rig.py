@@ -16,6 +16,7 @@ import numpy as np
 
 from schemas.cli import error_message, suite_group
 from schemas.errors import UsageError
+from schemas.rig import IR_KELVIN_SCALE
 
 from .clock import WallClock
 from .devices.base import DeviceError
@@ -84,7 +85,7 @@ def _describe(dev, backend: str, items: list, elapsed: float, clock) -> CheckRow
         t = np.array([f.t_ns for f in items])
         fps = (len(t) - 1) / ((t[-1] - t[0]) / 1e9) if len(t) > 1 else float("nan")
         return CheckRow("camera", backend, f"{fps:.1f} fps (set {dev.fps:g}), {raws.shape[2]}x{raws.shape[1]}",
-                        f"{raws.min() / 64 - 273.15:.1f}..{raws.max() / 64 - 273.15:.1f} degC",
+                        f"{raws.min() / IR_KELVIN_SCALE - 273.15:.1f}..{raws.max() / IR_KELVIN_SCALE - 273.15:.1f} degC",
                         f"configured {dev.latency_ns / 1e6:.0f} ms")
     t = np.concatenate([b.t_ns for b in items])
     rate = (len(t) - 1) / ((t[-1] - t[0]) / 1e9) if len(t) > 1 else float("nan")

@@ -1,6 +1,8 @@
-"""Twin characterisation report: the 60-setting grid table (rich) and a PNG of heat maps (Agg).
+"""Twin characterisation report: the 60-setting grid table (rich) and a PNG of heat maps.
 
-``twin_report(out_png, seed=0)`` is wired to ``acq twin-report`` by the CLI.
+``twin_report(out_png, seed=0)`` is wired to ``acq twin-report`` by the CLI. The figure is drawn with
+matplotlib's object-oriented API (``matplotlib.figure.Figure``), so writing it selects no backend and
+changes no process-wide state.
 """
 
 from __future__ import annotations
@@ -9,10 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
+from schemas.rig import DT_MAX_C, F_MAX_N
 from twin import TwinRig, characterise, specimen_from_id
-
-F_MAX_N = 27.0
-DT_MAX_K = 30.0
 
 
 def _rib_for_seed(seed: int) -> str:
@@ -35,14 +35,10 @@ def twin_report(out_png: Path, seed: int = 0) -> list[dict]:
     Returns
     -------
     list of dict
-        ``twin.characterise`` rows (v_f, n, a_p, f_rms_*, dT_*, over_*).
+        ``twin.characterise`` rows (v_f, n, a_p, f_rms_*, dT_*, over_*), flagged against
+        ``schemas.rig.F_MAX_N`` and ``DT_MAX_C``.
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     from rich.console import Console
-    from rich.table import Table
 
     out_png = Path(out_png)
     if out_png.is_dir():
@@ -51,10 +47,17 @@ def twin_report(out_png: Path, seed: int = 0) -> list[dict]:
         raise ValueError(f"folder of out_png does not exist: {out_png.parent}")
     spec_id = _rib_for_seed(seed)
     rig = TwinRig()
-    rows = characterise(specimen_from_id(spec_id), rig)
+    rows = characterise(specimen_from_id(spec_id), rig, f_max_n=F_MAX_N, dT_max_k=DT_MAX_C)
+    Console().print(_grid_table(rows, spec_id, rig))
+    _heat_maps(rows, spec_id, rig).savefig(out_png, dpi=90)
+    return rows
+
+
+def _grid_table(rows: list[dict], spec_id: str, rig: TwinRig):
+    from rich.table import Table
 
     table = Table(title=f"Twin steady state on {spec_id} (irrigation {'on' if rig.irrigation else 'off'}); "
-                  f"red: F_rms > {F_MAX_N:g} N or dT > {DT_MAX_K:g} C")
+                  f"red: F_rms > {F_MAX_N:g} N or dT > {DT_MAX_C:g} C")
     for col in ("v_f [mm/s]", "n [rpm]", "a_p [mm]", "F cort [N]", "dT cort [C]", "F canc [N]", "dT canc [C]"):
         table.add_column(col, justify="right")
 
@@ -67,15 +70,20 @@ def twin_report(out_png: Path, seed: int = 0) -> list[dict]:
                       cell(r["dT_cortical"], r["over_temp_cortical"]),
                       cell(r["f_rms_cancellous"], r["over_force_cancellous"]),
                       cell(r["dT_cancellous"], r["over_temp_cancellous"]))
-    Console().print(table)
+    return table
+
+
+def _heat_maps(rows: list[dict], spec_id: str, rig: TwinRig):
+    """F_rms and dT per tissue (rows) and depth a_p (columns) over (v_f, n), with the limits as contours."""
+    from matplotlib.figure import Figure
 
     v_grid, n_grid, a_grid = rig.v_f_grid_mm_s, rig.n_grid_rpm, rig.a_p_grid_mm
-    fig, axes = plt.subplots(4, len(a_grid), figsize=(4.2 * len(a_grid), 12), constrained_layout=True)
-    panels = [("f_rms_cortical", "F_rms cortical [N]", F_MAX_N), ("dT_cortical", "dT cortical [C]", DT_MAX_K),
-              ("f_rms_cancellous", "F_rms cancellous [N]", F_MAX_N), ("dT_cancellous", "dT cancellous [C]", DT_MAX_K)]
+    fig = Figure(figsize=(4.2 * len(a_grid), 12), layout="constrained")
+    axes = fig.subplots(4, len(a_grid), squeeze=False)
+    panels = [("f_rms_cortical", "F_rms cortical [N]", F_MAX_N), ("dT_cortical", "dT cortical [C]", DT_MAX_C),
+              ("f_rms_cancellous", "F_rms cancellous [N]", F_MAX_N), ("dT_cancellous", "dT cancellous [C]", DT_MAX_C)]
     for i, (key, label, thr) in enumerate(panels):
-        vmax = max(r[key] for r in rows) if "cortical" in key else max(r[key.replace("cancellous", "cortical")]
-                                                                          for r in rows)
+        vmax = max(r[key.replace("cancellous", "cortical")] for r in rows)  # one colour scale per quantity
         for j, a_p in enumerate(a_grid):
             grid = np.array([[next(r[key] for r in rows if r["v_f"] == v and r["n"] == n and r["a_p"] == a_p)
                               for v in v_grid] for n in n_grid])
@@ -88,7 +96,5 @@ def twin_report(out_png: Path, seed: int = 0) -> list[dict]:
             ax.set_ylabel("n [rpm]")
             ax.set_title(f"{label}, a_p = {a_p:g} mm")
             fig.colorbar(im, ax=ax)
-    fig.suptitle(f"RL-MACRO twin characterisation ({spec_id}); cyan: threshold {F_MAX_N:g} N / {DT_MAX_K:g} C")
-    fig.savefig(out_png, dpi=90)
-    plt.close(fig)
-    return rows
+    fig.suptitle(f"RL-MACRO twin characterisation ({spec_id}); cyan: threshold {F_MAX_N:g} N / {DT_MAX_C:g} C")
+    return fig

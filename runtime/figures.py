@@ -1,18 +1,20 @@
-"""Figures of closed-loop trials (matplotlib, Agg): traces with thresholds and hard-bone shading,
-cumulative reward, and the 3D tool path coloured by depth (colour) and feed (line width)."""
+"""Figures of closed-loop trials: traces with thresholds and hard-bone shading, cumulative reward, and
+the 3D tool path coloured by depth (colour) and feed (line width).
+
+Drawn with matplotlib's object-oriented API (``matplotlib.figure.Figure`` and ``fig.savefig``): no
+pyplot, no backend selection, so importing or calling this module changes no process-wide state.
+"""
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
 
-import matplotlib
+import numpy as np
+from matplotlib.figure import Figure
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from schemas import open_session  # noqa: E402
+from schemas import open_session
+from schemas.rig import DT_MAX_C, F_MAX_N
 
 
 def _events(s, kind: str):
@@ -47,10 +49,11 @@ def _shade(ax, t, mask):
         ax.axvspan(t[a], t[min(b, len(t) - 1)], color="0.85", lw=0)
 
 
-def plot_pair(learned: Path, constant: Path, out_png: Path, f_max: float = 27.0, dT_max: float = 30.0,
+def plot_pair(learned: Path, constant: Path, out_png: Path, f_max: float = F_MAX_N, dT_max: float = DT_MAX_C,
               reward_fn=None) -> Path:
     """Closed-loop traces of a learned/constant pair (F_rms, dT_hat, v_f, n, a_p) and cumulative reward."""
-    fig, axes = plt.subplots(5, 1, figsize=(9, 11), sharex=True)
+    fig = Figure(figsize=(9, 11))
+    axes = fig.subplots(5, 1, sharex=True)
     for folder, style, name in ((learned, "-", "learned"), (constant, "--", "constant")):
         tr = trial_traces(folder)
         if name == "learned":
@@ -74,7 +77,6 @@ def plot_pair(learned: Path, constant: Path, out_png: Path, f_max: float = 27.0,
     axes[-1].set_xlabel("t [s] (grey: hard cortical bone)")
     fig.tight_layout()
     fig.savefig(out_png, dpi=90)
-    plt.close(fig)
     return out_png
 
 
@@ -88,27 +90,28 @@ def plot_path(folder: Path, out_png: Path) -> Path | None:
     t = (s.robot["t_ns"].to_numpy() - s.manifest.start_ns) / 1e9
     idx = np.clip(np.searchsorted(tr["t_action"], t, side="right") - 1, 0, len(tr["t_action"]) - 1)
     ap, vf = tr["a_p"][idx], tr["v_f"][idx]
-    fig = plt.figure(figsize=(7, 6))
+    from matplotlib import colormaps
+    from matplotlib.cm import ScalarMappable
+    from matplotlib.colors import Normalize
+
+    fig = Figure(figsize=(7, 6))
     ax = fig.add_subplot(projection="3d")
     step = max(1, len(p) // 1500)
-    norm = plt.Normalize(float(ap.min()), float(ap.max()) + 1e-9)
-    cmap = plt.get_cmap("viridis")
+    norm = Normalize(float(ap.min()), float(ap.max()) + 1e-9)
+    cmap = colormaps["viridis"]
     for i in range(0, len(p) - step, step):
         ax.plot(*p[i:i + step + 1].T, color=cmap(norm(ap[i])), lw=0.5 + 0.6 * vf[i])
-    sm = plt.cm.ScalarMappable(norm=norm, cmap=cmap)
+    sm = ScalarMappable(norm=norm, cmap=cmap)
     fig.colorbar(sm, ax=ax, shrink=0.6, label="a_p [mm] (line width: v_f)")
     ax.set_xlabel("x [mm]")
     ax.set_ylabel("y [mm]")
     ax.set_zlabel("z [mm]")
     fig.savefig(out_png, dpi=90)
-    plt.close(fig)
     return out_png
 
 
 def _reward_fn(folder: Path):
     """Eq. 9 with the reward settings the trial's policy bundle was trained with."""
-    import json
-
     from training.policy.reward import reward
 
     cfg = json.loads((folder / "session.json").read_text())["software"]["config"]

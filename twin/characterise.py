@@ -1,8 +1,8 @@
 """Steady-state characterisation of the twin over the paper's 60-setting grid.
 
 For each (v_f, n, a_p) and for cortical and cancellous bone of a specimen: the steady F_rms (RMS of
-the resultant force, the feature the paper thresholds at 27 N) and the steady temperature rise dT (the
-observer target, thresholded at 30 C), from the same model functions the plant runs: the thermal lag
+the resultant force, the feature the safety limit thresholds) and the steady temperature rise dT (the
+observer target, thresholded too), from the same model functions the plant runs: the thermal lag
 has unit DC gain, and the mean square of the instantaneous force is |F_mean|^2 times
 ``cutting.rms_factor`` plus the sensor noise.
 """
@@ -16,9 +16,6 @@ from .geometry import CANCELLOUS, CORTICAL, RibGeometry
 from .rig import TwinRig
 from .specimen import Specimen, specimen_from_id
 
-F_MAX_N = 27.0
-DT_MAX_K = 30.0
-
 
 def _burst_ms(geo: RibGeometry, spec: Specimen, layer: int) -> float:
     """Mean square burst intensity E[(porosity * struts * w)^2] over the bins of one layer."""
@@ -29,7 +26,8 @@ def _burst_ms(geo: RibGeometry, spec: Specimen, layer: int) -> float:
     return float(np.mean(b**2)) if b.size else 0.0
 
 
-def characterise(spec: Specimen | str = "rib-01", rig: TwinRig | None = None) -> list[dict]:
+def characterise(spec: Specimen | str = "rib-01", rig: TwinRig | None = None, *, f_max_n: float = 27.0,
+                 dT_max_k: float = 30.0) -> list[dict]:
     """Steady F_rms [N] and dT [K] over the grid, for cortical and cancellous bone.
 
     Parameters
@@ -38,13 +36,17 @@ def characterise(spec: Specimen | str = "rib-01", rig: TwinRig | None = None) ->
         A rib specimen or its id (default the preset ``rib-01``).
     rig : TwinRig or None
         Rig (grid, cutter, irrigation); default the paper rig.
+    f_max_n, dT_max_k : float
+        Force and temperature-rise limits the ``over_*`` flags compare with. The twin imports nothing of
+        the project, so callers pass the suite's limits (``schemas.rig.F_MAX_N``, ``DT_MAX_C``, as
+        ``acq.twin_report`` does); the defaults are the paper's values.
 
     Returns
     -------
     list of dict
         One row per (v_f, n, a_p) with keys ``v_f, n, a_p`` and per tissue
         ``f_rms_cortical, dT_cortical, f_rms_cancellous, dT_cancellous`` plus flags
-        ``over_force_*`` / ``over_temp_*`` (above 27 N / 30 C), 60 rows on the paper grid.
+        ``over_force_*`` / ``over_temp_*`` (above ``f_max_n`` / ``dT_max_k``), 60 rows on the paper grid.
     """
     if isinstance(spec, str):
         spec = specimen_from_id(spec)
@@ -67,7 +69,7 @@ def characterise(spec: Specimen | str = "rib-01", rig: TwinRig | None = None) ->
                     d_t = float(thermal.steady_rise_k(f["power"], v_f, layer, irr))
                     row[f"f_rms_{name}"] = f_rms
                     row[f"dT_{name}"] = d_t
-                    row[f"over_force_{name}"] = f_rms > F_MAX_N
-                    row[f"over_temp_{name}"] = d_t > DT_MAX_K
+                    row[f"over_force_{name}"] = f_rms > f_max_n
+                    row[f"over_temp_{name}"] = d_t > dT_max_k
                 rows.append(row)
     return rows

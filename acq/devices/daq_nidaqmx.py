@@ -24,6 +24,8 @@ from typing import Any
 
 import numpy as np
 
+from schemas.rig import ADC_BITS
+
 from ..clock import Clock
 from .base import AnalogBlock, AnalogChannel, DaqDevice, DeviceError
 
@@ -31,10 +33,14 @@ OVERFLOW = -200279  # DAQmx: samples no longer available (input buffer overwritt
 TIMEOUT = -200284  # DAQmx: samples not yet available (read timed out)
 
 
+def lsb_v(range_v: float) -> float:
+    """One code of the NI-9220's converter (``schemas.rig.ADC_BITS``) on the +-``range_v`` range [V]."""
+    return 2.0 * range_v / 2**ADC_BITS
+
+
 def volts_to_codes(volts: np.ndarray, range_v: float) -> np.ndarray:
     """Volts (n, ch) -> signed 16-bit ADC codes (n, ch) on the +-``range_v`` grid (clipped)."""
-    lsb = 2.0 * range_v / 2**16
-    return np.clip(np.rint(np.asarray(volts) / lsb), -32768, 32767).astype(np.int16)
+    return np.clip(np.rint(np.asarray(volts) / lsb_v(range_v)), -32768, 32767).astype(np.int16)
 
 
 def hightime_to_ns(t) -> int:
@@ -81,7 +87,7 @@ class NidaqmxDaq(DaqDevice):
         self.buffer_n = int(round(buffer_s * fs_hz))
         self.range_v, self.timeout_s, self.connect_timeout_s = float(range_v), float(timeout_s), connect_timeout_s
         self.max_timeouts, self.latency_s = int(max_timeouts), float(latency_s)
-        lsb = 2.0 * range_v / 2**16
+        lsb = lsb_v(range_v)
         self.channels = tuple(AnalogChannel(c["name"], f"{device}/{c['physical']}", c["unit"],
                                             lsb / float(c["volts_per_unit"]), float(c["volts_per_unit"]))
                               for c in channels)

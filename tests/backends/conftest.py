@@ -4,8 +4,11 @@ os.environ.setdefault("GRPC_VERBOSITY", "NONE")
 
 import pytest  # noqa: E402
 
+from schemas.rig import AUDIO_CHANNEL, FORCE_CHANNELS, FORCE_UNITS  # noqa: E402
+
 PAPER_CHANNELS = [dict(name=n, physical=f"ai{i}", unit=u, volts_per_unit=v) for i, (n, u, v) in enumerate(zip(
-    ("fx", "fy", "fz", "mx", "my", "mz", "p"), ("N",) * 3 + ("N m",) * 3 + ("Pa",), (0.1,) * 3 + (0.5,) * 3 + (0.05,)))]
+    (*FORCE_CHANNELS, AUDIO_CHANNEL), (*(FORCE_UNITS[c] for c in FORCE_CHANNELS), "Pa"),
+    (0.1,) * 3 + (0.5,) * 3 + (0.05,)))]
 
 
 @pytest.fixture
