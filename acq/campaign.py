@@ -18,7 +18,7 @@ from typing import Callable
 from schemas import SessionFormatError, load_manifest, write_json_atomic
 from schemas.rig import paper_grid
 
-from .recorder import RecordConfig, ScheduleStep, UsageError, make_rig, record, validate_config
+from .recorder import RecordConfig, ScheduleStep, UsageError, record, rig_for, validate_config
 
 
 @dataclass(frozen=True)
@@ -102,7 +102,7 @@ def run_campaign(cfg: CampaignConfig, on_done: Callable[[str, str], None] | None
     runs = plan(cfg)
     for rc in runs:  # validate everything before recording anything
         validate_config(rc)
-        make_rig(rc)
+        rig_for(rc)
     Path(cfg.out).mkdir(parents=True, exist_ok=True)
     results: dict[str, str] = {}
     todo = []

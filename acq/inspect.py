@@ -18,7 +18,8 @@ from schemas import SessionFormatError, load_manifest, open_session, sha256_file
 from schemas.manifest import MANIFEST_NAME
 from schemas.tables import EVENT_KINDS
 
-from .recorder import MCAP_NAME, RecordResult, finalise_session
+from .recorder import RecordResult
+from .session import MCAP_NAME, finalise_session
 
 
 def session_info(path: Path) -> dict:
@@ -121,7 +122,8 @@ def recover_session(path: Path) -> RecordResult:
     kept, lost_bytes = rewrite_mcap(partial, path / MCAP_NAME)
     manifest.notes.append(f"recovered from status {manifest.status!r}: {kept} messages kept, "
                           f"{lost_bytes} bytes of an unfinished tail dropped (original kept as {partial.name})")
-    return finalise_session(path, manifest, status="recovered")
+    counts = finalise_session(path, manifest, status="recovered")
+    return RecordResult(path, manifest, derived_counts=counts)
 
 
 def rewrite_mcap(src: Path, dst: Path) -> tuple[int, int]:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from pathlib import Path
 from typing import Any
 
 from .devices.base import DaqDevice, Device, RobotState, Spindle, ThermalCamera
@@ -38,3 +39,37 @@ class Rig(ABC):
     @abstractmethod
     def describe(self) -> dict[str, Any]:
         """The manifest's ``rig`` entry."""
+
+
+def make_rig(rig: str | Path, *, specimen: str, seed: int, protocol: str = "line",
+             action: tuple[float, float, float] = (3.0, 20000.0, 1.0)) -> Rig:
+    """The one rule for ``--rig``: ``"twin"`` (the embedded default) or the path of an existing rig file.
+
+    ``protocol`` is the twin's: ``"line"`` (the open-loop cut ``acq record`` runs, at ``action`` =
+    (v_f mm/s, n rpm, a_p mm)) or ``"closed_loop"`` (the runtime commands joints and spindle). A rig
+    file's twin devices use ``specimen`` and ``seed``. Raises ``UsageError`` for a bad ``rig`` value,
+    rig file or specimen id, ``DataError`` when a device backend cannot be built.
+    """
+    from schemas.errors import DataError, UsageError
+
+    from .devices.base import DeviceError
+
+    if str(rig) == "twin":
+        from .devices.twin import TwinRig
+
+        v_f, n, a_p = action
+        try:
+            return TwinRig(specimen, seed=seed, v_f=v_f, n=n, a_p=a_p, protocol=protocol)
+        except ValueError as exc:
+            raise UsageError(str(exc)) from None
+    if not Path(rig).is_file():
+        raise UsageError(f"--rig: {str(rig)!r} is neither 'twin' nor a rig file (e.g. data/rigs/paper.toml)")
+    from .real_rig import RigFromFile
+    from .rigfile import RigFileError
+
+    try:
+        return RigFromFile(rig, specimen=specimen, seed=seed)
+    except (RigFileError, OSError) as exc:
+        raise UsageError(str(exc)) from None
+    except (DeviceError, ValueError) as exc:
+        raise DataError(f"{rig}: {exc}") from None

@@ -139,11 +139,11 @@ class McapSessionWriter:
     def add_ir(self, frame: ThermalFrame, block: bool = True) -> bool:
         return self._put(("ir", frame), block)
 
-    def add_robot(self, rb: RobotBlock) -> bool:
-        return self._put(("robot", rb))
+    def add_robot(self, rb: RobotBlock, block: bool = True) -> bool:
+        return self._put(("robot", rb), block)
 
-    def add_spindle(self, sb: SpindleBlock) -> bool:
-        return self._put(("spindle", sb))
+    def add_spindle(self, sb: SpindleBlock, block: bool = True) -> bool:
+        return self._put(("spindle", sb), block)
 
     def add_truth(self, tb: TruthBlock) -> bool:
         return self._put(("truth", tb))
