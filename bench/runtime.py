@@ -119,12 +119,12 @@ def main() -> None:
 def served(a) -> None:
     from acq.devices.served_twin import ServedTwin
     from runtime.registration import SpecimenRegistration
-    from runtime.trial import make_rig
+    from runtime.trial import closed_loop_rig
 
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         twin_cfg = TrialConfig(policy=a.policy, observer=a.observer, out=tmp, specimen=a.specimen)
-        SpecimenRegistration.from_twin(make_rig(twin_cfg, 0).plant, a.specimen).save(tmp / "reg.toml")
+        SpecimenRegistration.from_twin(closed_loop_rig(twin_cfg, 0).plant, a.specimen).save(tmp / "reg.toml")
         with ServedTwin(a.specimen, tmp / "frames", dds_domain=201, lifetime_s=300) as st:
             (tmp / "rig.toml").write_text(st.rig_file_text())
             cfg = TrialConfig(policy=a.policy, observer=a.observer, out=tmp / "trials", specimen=a.specimen,

@@ -97,6 +97,11 @@ class DecisionLoop:
         self._last = {c: float(out[c][-1]) for c in ("f_rms", "s_ent")}
         return m
 
+    @property
+    def latest_f_rms(self) -> float | None:
+        """F_rms [N] of the newest completed window (None before the first)."""
+        return None if self._last is None else self._last["f_rms"]
+
     def history(self) -> np.ndarray:
         """Observer input rows (min(rows, H), n_inputs), oldest first."""
         return self._hist[: min(self._rows, self.h)]

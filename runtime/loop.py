@@ -1,10 +1,22 @@
-"""The closed loop of one trial: device I/O, servo loop (Algorithm 2) and decision loop on one clock.
+"""The closed loop of one trial: servo loop (Algorithm 2) and decision loop on one clock, as explicit phases.
 
 Both loops are scheduled on the session clock (``VirtualClock`` on the twin: deterministic and faster
 than real time; ``WallClock`` on real devices): each tick sleeps until its due time, polls the rig,
-drains every device into the session writer and the loop's buffers, then runs. The planners take the
-specimen's geometry from a :class:`~runtime.registration.SpecimenRegistration` (on the twin, sampled from
-the plant; on a real rig, the lab's registration file); the twin's truth is used for evaluation only.
+routes every device's blocks through the session pipeline (:class:`acq.session.SessionRun`, which also
+writes them), takes what the loop needs from them, then runs. The planners take the specimen's geometry
+from a :class:`~runtime.registration.SpecimenRegistration` (on the twin, sampled from the plant; on a real
+rig, the lab's registration file); the twin's truth is used for evaluation only.
+
+Phases (:class:`Phase`), changed only by :meth:`ClosedLoop._advance_phase` and each logged as a
+``phase`` event::
+
+    approach --(servo reaches the first cut waypoint)--> cut
+    approach, cut --(path finished: completed)--> retract
+    approach, cut --(supervisor retract: a fault)--> retract
+    retract --(retract path finished)--> done
+
+``hold`` is a sub-state of approach and cut: the supervisor holds the feed (a watchdog fault or a
+cooling dwell) and the servo stands still until it clears.
 """
 
 from __future__ import annotations
@@ -12,20 +24,47 @@ from __future__ import annotations
 import gc
 import math
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
+from enum import Enum
+from typing import Iterator
 
 import numpy as np
 
-from acq.devices.base import DeviceError
+from acq.session import Delivered, SessionRun
 
 from .belief import Decision, DecisionLoop
 from .config import TrialConfig
 from .kinematics import IiwaKinematics, quat_to_rot
 from .planner import APPROACH, CUT, RETRACT, LinePlanner, SpiralPlanner, Waypoints, straight
+from .planner.path import Planner
 from .registration import SpecimenRegistration
 from .safety import HOLD, SafetySupervisor, SensorStatus
 from .safety import RETRACT as MODE_RETRACT
 from .servo import VelocityServo
+
+
+class Phase(str, Enum):
+    APPROACH = "approach"
+    CUT = "cut"
+    RETRACT = "retract"
+    DONE = "done"
+
+
+MOVING = (Phase.APPROACH, Phase.CUT)
+
+
+@contextmanager
+def paused_gc() -> Iterator[None]:
+    """Pause the cyclic garbage collector for the block (the loop collects the young generations in its
+    slack instead, never inside a tick), then restore the state it found."""
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was_enabled:
+            gc.enable()
 
 
 @dataclass
@@ -54,106 +93,131 @@ class LoopRecord:
         return out
 
 
-class ClosedLoop:
-    """Runs one trial on ``rig`` with ``decision`` (a :class:`DecisionLoop`), writing into ``writer``."""
+@dataclass
+class Sensed:
+    """The newest of what the devices told the loop; times on the session clock [ns] (None: never)."""
 
-    def __init__(self, cfg: TrialConfig, rig, clock, writer, decision: DecisionLoop, kin: IiwaKinematics,
+    last_daq_ns: int | None = None
+    last_camera_ns: int | None = None
+    last_robot_ns: int | None = None
+    daq_same_since_ns: int | None = None  # force codes frozen since (a stuck DAQ repeats its last sample)
+    daq_codes_prev: np.ndarray | None = None
+    p_meas_m: np.ndarray | None = None  # measured TCP position
+    n_meas_rpm: float = 0.0
+    f_rms_n: float | None = None
+    dT_hat_c: float | None = None
+
+    def daq_unchanged_s(self, t_ns: int) -> float:
+        return 0.0 if self.daq_same_since_ns is None else (t_ns - self.daq_same_since_ns) / 1e9
+
+    def note_force_codes(self, t_first: int, f: np.ndarray) -> None:
+        same = self.daq_codes_prev is not None and bool(np.all(f == f[0])) and bool(
+            np.array_equal(f[0], self.daq_codes_prev))
+        if not same:
+            self.daq_same_since_ns = None
+        elif self.daq_same_since_ns is None:
+            self.daq_same_since_ns = t_first
+        self.daq_codes_prev = f[-1].copy()
+
+
+@dataclass
+class Commanded:
+    """The action in force: feed v_f [mm/s], spindle speed n [rpm], depth/pitch a_p [mm]."""
+
+    v_f: float
+    n: float
+    a_p: float
+
+
+def make_planner(cfg: TrialConfig, registration: SpecimenRegistration) -> Planner:
+    """The rib line (protocol ``line``) or the skull spiral (``spiral``) on the registered geometry."""
+    origin = np.asarray(registration.origin_mm, dtype=float)
+    if cfg.protocol == "line":
+        if registration.kind != "rib":
+            raise ValueError(f"protocol 'line' needs a rib specimen, got {cfg.specimen!r}")
+        return LinePlanner(registration.width_mm, origin)
+    if registration.kind != "skull":
+        raise ValueError(f"protocol 'spiral' needs a skull specimen, got {cfg.specimen!r}")
+    return SpiralPlanner(registration.contours, origin, registration.curvature_radius_mm,
+                         min_clearance_mm=cfg.safety.min_clearance_mm)
+
+
+class ClosedLoop:
+    """Runs one trial through ``session`` (its rig, clock and writer) with ``decision``."""
+
+    def __init__(self, cfg: TrialConfig, session: SessionRun, decision: DecisionLoop, kin: IiwaKinematics,
                  initial_action: tuple[float, float, float], source: str,
                  registration: SpecimenRegistration) -> None:
-        self.cfg, self.rig, self.clock, self.writer, self.decision, self.kin = cfg, rig, clock, writer, decision, kin
-        self.source = source
-        self.v_f, self.n, self.a_p = initial_action
-        self._rejected_a_p: float | None = None  # the last pitch command refused (logged once)
-        self.t0 = clock.now_ns()
+        self.cfg, self.session, self.decision, self.kin, self.source = cfg, session, decision, kin, source
+        self.rig, self.clock = session.rig, session.clock
+        self.cmd = Commanded(*initial_action)
+        self.t0 = self.clock.now_ns()
         self.safety = SafetySupervisor(cfg.safety, self.t0)
         self.rec = LoopRecord()
-        self.registration = registration
+        self.sensed = Sensed()
         self.origin_mm = np.asarray(registration.origin_mm, dtype=float)
-        if cfg.protocol == "line":
-            if registration.kind != "rib":
-                raise ValueError(f"protocol 'line' needs a rib specimen, got {cfg.specimen!r}")
-            self.planner = LinePlanner(registration.width_mm, self.origin_mm)
-        else:
-            if registration.kind != "skull":
-                raise ValueError(f"protocol 'spiral' needs a skull specimen, got {cfg.specimen!r}")
-            self.planner = SpiralPlanner(registration.contours, self.origin_mm, registration.curvature_radius_mm,
-                                         min_clearance_mm=cfg.safety.min_clearance_mm)
-        daq = rig.daq
-        self._force_idx = [i for i, c in enumerate(daq.channels) if c.name != "p"]
-        self._audio_idx = [i for i, c in enumerate(daq.channels) if c.name == "p"][0]
-        self._scale = np.array([c.scale for c in daq.channels])
-        self.last = {"daq": None, "camera": None, "robot": None}
-        self._daq_codes_prev: np.ndarray | None = None
-        self._daq_same_since: int | None = None
-        self.p_meas_m: np.ndarray | None = None
-        self.n_meas = 0.0
-        self.f_rms: float | None = None
-        self.dT_hat: float | None = None
-        self.phi_hint = 0.0
-        self.retracting = False
-        self.finishing = False
-        self.lost: dict[str, str] = {}  # device family -> the error that stopped it
+        self.planner = make_planner(cfg, registration)
+        self.phase = Phase.APPROACH
+        self.holding = False
+        self._rejected_a_p: float | None = None  # the last pitch command refused (logged once)
 
-    # ---- device I/O -------------------------------------------------------------------------
-    def _read(self, dev) -> list:
-        """``dev.read()``; a device that fails delivers nothing from then on, so its watchdog trips (hold,
-        then retract) and the trial ends in a safe state with the device's message in the events."""
-        if dev.family in self.lost:
-            return []
-        try:
-            return dev.read()
-        except DeviceError as exc:
-            self.lost[dev.family] = str(exc)
-            self.writer.add_event(self.clock.now_ns(), "error", {"device": dev.family, "message": str(exc)}, "error")
-            return []
+    # ---- phases ------------------------------------------------------------------------------
+    def _to(self, t_ns: int, phase: Phase, why: str) -> None:
+        self.session.event(t_ns, "phase", {"from": self.phase.value, "to": phase.value, "why": why})
+        self.phase = phase
 
-    def drain(self, t_ns: int) -> None:
-        """Move everything the devices produced into the writer and the loop's buffers."""
-        rig, w = self.rig, self.writer
-        daq = rig.daq
-        for blk in self._read(daq):
-            t_first = daq.t_first_ns + round(blk.first_index * 1e9 / daq.fs_hz)
-            w.add_force(t_first, blk.first_index, daq.fs_hz, [daq.channels[i] for i in self._force_idx],
-                        blk.codes[:, self._force_idx])
-            w.add_audio(t_first, daq.fs_hz, blk.codes[:, self._audio_idx])
+    def _advance_phase(self, t_ns: int, mode: str) -> None:
+        """Every phase change (module docstring), and the hold sub-state."""
+        s = self.servo
+        if self.phase in MOVING:
+            if mode == MODE_RETRACT:
+                self._to(t_ns, Phase.RETRACT, f"supervisor: {self.safety.retract_cause}")
+                self._retract()
+            elif s.finished:
+                self.rec.completed = True
+                self._to(t_ns, Phase.RETRACT, "path finished")
+                self._retract()
+            elif self.phase is Phase.APPROACH and self._cutting():
+                self._to(t_ns, Phase.CUT, "first cut waypoint")
+        elif self.phase is Phase.RETRACT and s.finished:
+            self._to(t_ns, Phase.DONE, "retracted")
+        holding = mode == HOLD and self.phase in MOVING
+        if holding != self.holding:
+            self.session.event(t_ns, "phase", {"from": self.phase.value, "to": self.phase.value,
+                                               "hold": holding, "why": "supervisor hold" if holding else "resumed"})
+            self.holding = holding
+
+    # ---- device data -------------------------------------------------------------------------
+    def take(self, got: Delivered) -> None:
+        """What the loop needs from one routing of the devices: features, freshness, pose, speed, truth."""
+        sensed, lay = self.sensed, self.session.layout
+        daq = self.rig.daq
+        for t_first, blk in got.daq:
             if len(blk.codes) == 0:
                 continue
-            self.last["daq"] = t_first + round((len(blk.codes) - 1) * 1e9 / daq.fs_hz)
-            f = blk.codes[:, self._force_idx]
-            same = self._daq_codes_prev is not None and bool(np.all(f == f[0])) and bool(
-                np.array_equal(f[0], self._daq_codes_prev))
-            if not same:
-                self._daq_same_since = None
-            elif self._daq_same_since is None:
-                self._daq_same_since = t_first
-            self._daq_codes_prev = f[-1].copy()
-            phys = blk.codes * self._scale
-            n_rpm = self.n_meas if self.n_meas > 0 else self.n
-            if self.decision.feed(phys[:, self._force_idx], phys[:, self._audio_idx], n_rpm, self.v_f):
-                self.f_rms = self.decision._last["f_rms"]
-                self.rec.window_f_rms.append(self.f_rms)
-        for fr in self._read(rig.camera):
-            w.add_ir(fr)
-            self.last["camera"] = fr.t_ns
-        for rb in self._read(rig.robot):
-            w.add_robot(rb)
+            sensed.last_daq_ns = t_first + round((len(blk.codes) - 1) * 1e9 / daq.fs_hz)
+            sensed.note_force_codes(t_first, blk.codes[:, list(lay.force_idx)])
+            phys = blk.codes * lay.scale
+            n_rpm = sensed.n_meas_rpm if sensed.n_meas_rpm > 0 else self.cmd.n
+            if self.decision.feed(phys[:, list(lay.force_idx)], phys[:, lay.audio_idx], n_rpm, self.cmd.v_f):
+                sensed.f_rms_n = self.decision.latest_f_rms
+                self.rec.window_f_rms.append(sensed.f_rms_n)
+        if got.frames:
+            sensed.last_camera_ns = got.frames[-1].t_ns
+        for rb in got.robot:
             if len(rb.t_ns):
-                self.last["robot"] = int(rb.t_ns[-1])
-                self.p_meas_m = np.asarray(rb.tcp_pos[-1], dtype=float)
+                sensed.last_robot_ns = int(rb.t_ns[-1])
+                sensed.p_meas_m = np.asarray(rb.tcp_pos[-1], dtype=float)
                 self.rec.tip_bone_mm.append(rb.tcp_pos * 1e3 - self.origin_mm)
-        for sb in self._read(rig.spindle):
-            w.add_spindle(sb)
+        for sb in got.spindle:
             if len(sb.t_ns):
-                self.n_meas = float(sb.n_meas[-1])
-        if rig.truth is not None:
-            for tb in rig.truth.read():
-                w.add_truth(tb)
-                self.rec.truth_dT.append(np.asarray(tb.dT, dtype=float))
-            for ft in rig.truth.read_frames():
-                w.add_frame_truth(ft)
-        for dev in rig.devices:
-            for kind, level, detail in dev.counters.take_events():
-                w.add_event(t_ns, kind, {"device": dev.family, **detail}, level)
+                sensed.n_meas_rpm = float(sb.n_meas[-1])
+        for tb in got.truth:
+            self.rec.truth_dT.append(np.asarray(tb.dT, dtype=float))
+
+    def drain(self, t_ns: int) -> None:
+        """Route every device's new blocks (written by the session) and take what the loop needs."""
+        self.take(self.session.route(t_ns))
 
     # ---- planning -----------------------------------------------------------------------------
     def _bone(self, p_mm_world: np.ndarray) -> np.ndarray:
@@ -165,13 +229,9 @@ class ClosedLoop:
 
     def _replan(self, t_ns: int, a_p: float) -> None:
         s = self.servo
-        if s.finished or self.finishing or self.retracting:
+        if self.phase not in MOVING or s.finished:
             return  # the path is done: a late pitch command must not start it again
-        p = self._bone(s.p_ref_mm)
-        if isinstance(self.planner, SpiralPlanner):
-            new = self.planner.replan(p, a_p, self._cutting(), self.phi_hint)
-        else:
-            new = self.planner.replan(p, a_p, self._cutting())
+        new = self.planner.replan(self._bone(s.p_ref_mm), a_p, self._cutting())
         if isinstance(new, str):
             # the policy asks again every tick: log a refusal once per distinct request
             if self._rejected_a_p is None or abs(a_p - self._rejected_a_p) > self.cfg.depth_deadband_mm:
@@ -181,63 +241,56 @@ class ClosedLoop:
         self._rejected_a_p = None
         jump = float(np.linalg.norm(new.pos_mm[0] - s.p_ref_mm))
         s.set_waypoints(new)
-        self.a_p = a_p
-        self.writer.add_event(t_ns, "note", {"replan": True, "a_p": a_p, "jump_mm": jump})
+        self.cmd.a_p = a_p
+        self.session.event(t_ns, "note", {"replan": True, "a_p": a_p, "jump_mm": jump})
 
-    def _retract(self, t_ns: int) -> None:
+    def _retract(self) -> None:
         s = self.servo
         axis = quat_to_rot(s.quat_ref)[:, 2]  # tool axis (points into the bone)
         end = s.p_ref_mm - self.cfg.safety.retract_mm * axis
         pts = straight(s.p_ref_mm, end, 0.1)
         s.set_waypoints(Waypoints(pts, np.tile(s.quat_ref, (len(pts), 1)), np.zeros(len(pts)),
                                   np.full(len(pts), RETRACT, np.int8), pts - self.origin_mm))
-        self.retracting = True
 
-    # ---- the loops ---------------------------------------------------------------------------
+    # ---- the ticks ---------------------------------------------------------------------------
     def start(self) -> None:
         q0 = self.rig.robot.latest_q()
         p0, _ = self.kin.fk(q0)
-        wp = self.planner.initial(self._bone(p0 * 1e3), self.a_p)
+        wp = self.planner.initial(self._bone(p0 * 1e3), self.cmd.a_p)
         self.servo = VelocityServo(self.cfg.servo, self.kin, q0, wp)
-        self.rig.spindle.set_speed(self.n)
-        self.writer.add_event(self.t0, "action", {"v_f": self.v_f, "n": self.n, "a_p": self.a_p, "source": "initial"})
+        self.rig.spindle.set_speed(self.cmd.n)
+        self.session.event(self.t0, "phase", {"from": None, "to": self.phase.value, "why": "start"})
+        self.session.event(self.t0, "action", {"v_f": self.cmd.v_f, "n": self.cmd.n, "a_p": self.cmd.a_p,
+                                               "source": "initial"})
+
+    def sensor_status(self, t_ns: int) -> SensorStatus:
+        """What the supervisor checks this servo tick."""
+        s, sensed = self.servo, self.sensed
+        p_bone = self._bone(s.p_ref_mm)
+        limit = None
+        if self._cutting() or self.phase is Phase.RETRACT:
+            limit = self.planner.dura_limit_z_mm(p_bone, self.cfg.safety.dura_margin_mm)
+        track = None
+        if sensed.p_meas_m is not None and len(self.rec.tip_bone_mm):
+            d = s.p_cmd_m - sensed.p_meas_m
+            track = math.sqrt(float(d @ d)) * 1e3
+        return SensorStatus(t_ns=t_ns, last_daq_ns=sensed.last_daq_ns, last_camera_ns=sensed.last_camera_ns,
+                            last_robot_ns=sensed.last_robot_ns, daq_unchanged_s=sensed.daq_unchanged_s(t_ns),
+                            f_rms_n=sensed.f_rms_n, dT_hat_c=sensed.dT_hat_c, tracking_error_mm=track,
+                            z_ref_mm=float(p_bone[2]), z_limit_mm=limit, dT_bound_c=self.decision.dT_bound)
 
     def servo_tick(self, t_ns: int, dt_meas_s: float) -> bool:
-        """One Algorithm-2 tick at ``t_ns``; returns False when the trial is over."""
-        s, saf = self.servo, self.safety
-        limit = None
-        p_bone = self._bone(s.p_ref_mm)
-        if self._cutting() or self.retracting:
-            limit = self.planner.dura_limit_z_mm(p_bone, self.cfg.safety.dura_margin_mm) if isinstance(
-                self.planner, SpiralPlanner) else self.planner.dura_limit_z_mm(p_bone)
-        track = None
-        if self.p_meas_m is not None and len(self.rec.tip_bone_mm):
-            d = s.p_cmd_m - self.p_meas_m
-            track = math.sqrt(float(d @ d)) * 1e3
-        same = 0.0 if self._daq_same_since is None else (t_ns - self._daq_same_since) / 1e9
-        st = SensorStatus(t_ns, self.last["daq"], self.last["camera"], self.last["robot"], same, self.f_rms,
-                          self.dT_hat, track, float(p_bone[2]), limit, self.decision.dT_bound)
-        mode = saf.update(st)
-        if mode == MODE_RETRACT and not self.retracting:
-            self._retract(t_ns)
-        if s.finished:
-            if self.retracting:
-                return False
-            self.rec.completed = not self.retracting
-            self.finishing = True
-            self._retract(t_ns)
+        """One Algorithm-2 tick at ``t_ns``; returns False when the trial is over (phase done)."""
+        s = self.servo
+        self._advance_phase(t_ns, self.safety.update(self.sensor_status(t_ns)))
+        if self.phase is Phase.DONE:
+            return False
         kind = int(s.wp.kind[min(s.i_next, len(s.wp) - 1)])
+        s.v_ref = {CUT: self.cmd.v_f, APPROACH: self.cfg.servo.approach_mm_s}.get(kind, self.cfg.servo.retract_mm_s)
+        q, reason = s.step(dt_meas_s, self.sensed.p_meas_m, hold=self.holding)
         if kind == CUT:
-            s.v_ref = self.v_f
-        elif kind == APPROACH:
-            s.v_ref = self.cfg.servo.approach_mm_s
-        else:
-            s.v_ref = self.cfg.servo.retract_mm_s
-        hold = mode == HOLD and not self.retracting
-        q, reason = s.step(dt_meas_s, self.p_meas_m, hold=hold)
-        if isinstance(self.planner, SpiralPlanner) and kind == CUT and s.i_next < len(s.wp):
-            self.phi_hint = float(s.wp.phase[max(s.i_next - 1, 0)])
-        saf.servo_fault(reason)
+            self.planner.follow(s.wp, s.i_next)
+        self.safety.servo_fault(reason)
         if reason is None:
             self.rig.robot.command_joints(q)
         return True
@@ -248,36 +301,30 @@ class ClosedLoop:
             return
         self.rec.decisions.append(d)
         self.safety.decision_fault(None if d.valid else d.fault)
-        self.dT_hat = d.dT_hat if math.isfinite(d.dT_hat) else None
-        if not d.valid or self.retracting:
+        self.sensed.dT_hat_c = d.dT_hat if math.isfinite(d.dT_hat) else None
+        if not d.valid or self.phase not in MOVING:
             return
-        self.writer.add_event(t_ns, "belief", {"dT_hat": d.dT_hat, "f_rms": d.f_rms, "s_ent": d.s_ent, "p": list(d.p),
-                                               "dT_bound": d.dT_bound})
+        self.session.event(t_ns, "belief", {"dT_hat": d.dT_hat, "f_rms": d.f_rms, "s_ent": d.s_ent,
+                                            "p": list(d.p), "dT_bound": d.dT_bound})
         v_f, n, a_p = d.action
-        self.writer.add_event(t_ns, "action", {"v_f": v_f, "n": n, "a_p": a_p, "source": self.source})
-        self.v_f = v_f
-        if abs(n - self.n) > 1.0:
-            self.n = n
+        self.session.event(t_ns, "action", {"v_f": v_f, "n": n, "a_p": a_p, "source": self.source})
+        self.cmd.v_f = v_f
+        if abs(n - self.cmd.n) > 1.0:
+            self.cmd.n = n
             self.rig.spindle.set_speed(n)
-        if abs(a_p - self.a_p) > self.cfg.depth_deadband_mm:
+        if abs(a_p - self.cmd.a_p) > self.cfg.depth_deadband_mm:
             self._replan(t_ns, a_p)
 
     def run(self, max_duration_s: float) -> LoopRecord:
         """Run both loops until the path and the final retract are done, a safety stop, or the time limit."""
         self.start()
-        gc_was_enabled = gc.isenabled()
-        gc.disable()  # the collector runs in the slack after each decision tick, never inside a tick
-        try:
+        with paused_gc():
             self._run_ticks(max_duration_s)
-        finally:
-            if gc_was_enabled:
-                gc.enable()
         self.rec.end_reason = "completed" if self.rec.completed else (self.safety.retract_cause or "stopped")
         self.rec.t_end_ns = self.clock.now_ns()
         return self.rec
 
     def _run_ticks(self, max_duration_s: float) -> None:
-        clock, w = self.clock, self.writer
         servo_ns = int(round(1e9 / self.cfg.servo.rate_hz))
         dec_ns = int(round(1e9 / self.cfg.decision_hz))
         t_end = self.t0 + int(round(max_duration_s * 1e9))
@@ -285,13 +332,10 @@ class ClosedLoop:
         timed_out = False
         while True:
             t = min(t_servo, t_dec)
-            if t > t_end and not self.retracting:
+            if t > t_end and self.phase in MOVING:
                 timed_out = True
                 self.safety.trip(t, "timeout", f"trial exceeded {max_duration_s:g} s")
-            clock.sleep_until(t)
-            now = clock.now_ns()
-            self.rig.poll(now)
-            self.drain(now)
+            now = self._poll(t)
             decided = t == t_dec
             if decided:
                 c0 = time.perf_counter_ns()
@@ -301,19 +345,28 @@ class ClosedLoop:
             if t == t_servo:
                 self.rec.servo_late_ns.append(now - t)
                 alive = self.servo_tick(now, (now - t_last) / 1e9)
-                t_last = now
-                t_servo += servo_ns
+                t_last, t_servo = now, t_servo + servo_ns
                 if not alive:
                     break
-            w.pump()  # the slack after the ticks: the session's messages are encoded here, never beside a tick
+            self.session.pump()  # the slack after the ticks: messages are encoded here, never beside a tick
             if decided:
                 gc.collect(1)  # young objects only, so well under a tick
             if timed_out and now > t_end + int(30e9):
                 break
+        self._settle(t_servo, servo_ns)
+
+    def _poll(self, t_ns: int) -> int:
+        """Sleep until ``t_ns``, advance simulated devices, route and take their data; returns the time."""
+        self.clock.sleep_until(t_ns)
+        now = self.clock.now_ns()
+        self.rig.poll(now)
+        self.drain(now)
+        return now
+
+    def _settle(self, t_servo: int, servo_ns: int) -> None:
+        """Stop the spindle and record it stopping and the robot settling on its last command."""
         self.rig.spindle.set_speed(0.0)
-        for _ in range(10):  # record the spindle stop and the robot settling on its last command
+        for _ in range(10):
             t_servo += servo_ns
-            clock.sleep_until(t_servo)
-            self.rig.poll(clock.now_ns())
-            self.drain(clock.now_ns())
-            w.pump()
+            self._poll(t_servo)
+            self.session.pump()

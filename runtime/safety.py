@@ -20,9 +20,10 @@ from .config import SafetyConfig
 RUN, HOLD, RETRACT = "run", "hold", "retract"
 
 
-@dataclass
+@dataclass(frozen=True, kw_only=True)
 class SensorStatus:
-    """What the supervisor sees each servo tick; times on the session clock [ns] (None: never seen)."""
+    """What the supervisor sees each servo tick, by keyword; times on the session clock [ns] (None: never
+    seen), force [N], temperatures [C], lengths [mm]."""
 
     t_ns: int
     last_daq_ns: int | None

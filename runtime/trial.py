@@ -1,25 +1,26 @@
 """``runtime run``: paired closed-loop trials on a rig, each recorded as a session with ``summary.json``.
 
-Repeat k of the learned and of the constant policy share the seed ``config.seed + k``. Sessions go
-through the project's one write path (``acq.writer.McapSessionWriter``) and are finalised with
-``acq.recorder.finalise_session``, so ``acq info``, ``acq check`` and ``features build`` read them.
+Repeat k of the learned and of the constant policy share the seed ``config.seed + k``. Each trial is a
+session of the pipeline ``acq record`` uses (``acq.session.SessionRun``), so ``acq info``, ``acq check``
+and ``features build`` read it; the runtime adds only its loops (``runtime.loop.ClosedLoop``).
 """
 
 from __future__ import annotations
 
 import json
-import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from acq.clock import VirtualClock, WallClock
-from acq.devices.base import DeviceError
-from acq.recorder import MCAP_NAME, finalise_session
-from acq.writer import McapSessionWriter, WriterError
+from acq.rig import make_rig
+from acq.session import DeviceStartError, SessionRun
 from features import FeatureSpec
 from schemas import SOFTWARE_VERSION, Manifest, SessionFormatError
+from schemas.errors import DataError, UsageError
+from schemas.rig import DT_MAX_C
+from training.scoped import torch_threads
 
 from .baseline import BaselineError, temporal_mean_action
 from .belief import DecisionLoop
@@ -30,12 +31,12 @@ from .registration import RegistrationError, SpecimenRegistration, load_registra
 from .summary import SUMMARY, trial_metrics
 
 
-class RuntimeUsageError(ValueError):
+class RuntimeUsageError(UsageError):
     """Bad options (exit 2)."""
 
 
-class RuntimeDataError(RuntimeError):
-    """Bad bundles or data (exit 1)."""
+class RuntimeDataError(DataError):
+    """Bad bundles or data, or a trial that failed (exit 1)."""
 
 
 @dataclass
@@ -47,12 +48,8 @@ class Bundles:
 
 def load_bundles(cfg: TrialConfig, spec: FeatureSpec | None = None) -> Bundles:
     """Load both bundles; refuse any whose FeatureSpec hash differs from the runtime's features."""
-    import torch
-
     from training import DataError, SpecMismatchError, TrainingError, load_observer, load_policy
 
-    # one window per decision tick: a single thread is fastest, and never spins against other work
-    torch.set_num_threads(1)
     spec = spec or FeatureSpec()
     try:
         obs = load_observer(cfg.observer, expected_spec_hash=spec.hash())
@@ -78,31 +75,25 @@ def check_decision_period(policy_config: dict, decision_hz: float, where="the po
             f"retrain it with train policy --decision-period {1.0 / decision_hz:.10g}")
 
 
-def make_rig(cfg: TrialConfig, seed: int):
-    """``--rig twin``: the closed-loop twin; otherwise a rig file whose four devices are real backends."""
-    if cfg.rig == "twin":
-        from acq.devices.twin import TwinRig
+def closed_loop_rig(cfg: TrialConfig, seed: int):
+    """The rig ``--rig`` names (``acq.rig.make_rig``) for a closed loop: the twin, or a rig file whose four
+    devices are all real backends."""
+    if cfg.rig != "twin" and Path(cfg.rig).is_file():
+        from acq.rigfile import RigFileError, load_rig_file
 
         try:
-            return TwinRig(cfg.specimen, seed=seed, protocol="closed_loop")
-        except ValueError as exc:
+            rf = load_rig_file(cfg.rig)
+        except (RigFileError, OSError) as exc:
             raise RuntimeUsageError(str(exc)) from None
-    from acq.real_rig import RigFromFile
-    from acq.rigfile import RigFileError, load_rig_file
-
-    if not Path(cfg.rig).is_file():
-        raise RuntimeUsageError(f"--rig: {cfg.rig!r} is neither 'twin' nor a rig file")
+        twins = [f for f in ("daq", "camera", "spindle", "robot") if rf.backend(f) == "twin"]
+        if twins:
+            raise RuntimeUsageError(f"{cfg.rig}: {twins[0]}.backend: a closed loop through a rig file needs a "
+                                    "real backend for every device (use --rig twin for the twin)")
     try:
-        rf = load_rig_file(cfg.rig)
-    except RigFileError as exc:
+        return make_rig(cfg.rig, specimen=cfg.specimen, seed=seed, protocol="closed_loop")
+    except UsageError as exc:
         raise RuntimeUsageError(str(exc)) from None
-    twins = [f for f in ("daq", "camera", "spindle", "robot") if rf.backend(f) == "twin"]
-    if twins:
-        raise RuntimeUsageError(f"{cfg.rig}: {twins[0]}.backend: a closed loop through a rig file needs a real "
-                                "backend for every device (use --rig twin for the twin)")
-    try:
-        return RigFromFile(rf)
-    except (DeviceError, ValueError) as exc:
+    except DataError as exc:
         raise RuntimeDataError(str(exc)) from None
 
 
@@ -161,116 +152,144 @@ def ir_label_max_dT(folder: Path, spec: FeatureSpec, dT_max_c: float, hop_s: flo
     return float(d.max()), float(np.count_nonzero(d > dT_max_c) * hop_s)
 
 
-def run_trial(cfg: TrialConfig, bundles: Bundles, repeat: int, constant: bool, rig=None,
-              wrap=None, constant_action=None, constant_source: str = "bundle") -> dict:
-    """One trial -> its summary dict (also written to ``<session>/summary.json``).
+@dataclass
+class TrialSetup:
+    """Everything one trial needs before its devices start."""
 
-    ``wrap(rig, decision_loop)`` may replace devices or models before the start (fault injection).
-    With ``constant``, ``constant_action`` (v_f, n, a_p) replaces the bundle's constant baseline and
-    ``constant_source`` says where it came from (both land in the summary).
-    """
+    seed: int
+    repeat: int
+    policy_name: str
+    rig: object
+    registration: SpecimenRegistration
+    clock: object
+    decision: DecisionLoop
+    initial_action: tuple[float, float, float]
+    duration_s: float
+    session_id: str
+
+
+def prepare_trial(cfg: TrialConfig, bundles: Bundles, repeat: int, constant: bool, rig=None, wrap=None,
+                  constant_action=None) -> TrialSetup:
+    """Check the request against the rig, policy and registration and build the trial's parts; nothing
+    is written yet (every refusal is a ``RuntimeUsageError`` or ``RuntimeDataError``)."""
     seed = cfg.seed + repeat
     policy_name = "constant" if constant else "learned"
-    rig = rig or make_rig(cfg, seed)
+    rig = rig or closed_loop_rig(cfg, seed)
     reg = registration_for(cfg, rig)
     check_rig_limits(rig, bundles.policy)
     robot_hz = float(getattr(rig.robot, "rate_hz", cfg.servo.rate_hz))
     if cfg.servo.rate_hz > robot_hz * (1 + 1e-9):
         raise RuntimeUsageError(f"--servo-hz {cfg.servo.rate_hz:g} exceeds the robot's command rate {robot_hz:g} Hz "
                                 "(robot.rate_hz)")
-    sid = f"{cfg.specimen}_{cfg.protocol}_{policy_name}_r{repeat}_s{seed}"
-    folder = Path(cfg.out) / sid
-    if folder.exists():
-        if not cfg.overwrite:
-            raise RuntimeUsageError(f"trial folder {folder} exists (use --overwrite to replace it)")
-        shutil.rmtree(folder)
-    folder.mkdir(parents=True)
     clock = WallClock() if cfg.realtime or rig.needs_wall_clock else VirtualClock()
-    pol = bundles.policy
-    decision = DecisionLoop(bundles.spec, bundles.observer, pol, constant=constant,
+    decision = DecisionLoop(bundles.spec, bundles.observer, bundles.policy, constant=constant,
                             constant_action=constant_action if constant else None)
     if wrap is not None:
         wrap(rig, decision)
-    init = tuple(cfg.initial_action or (decision.constant_action if constant else pol.constant_action))
-    t0 = clock.now_ns()
-    duration = cfg.max_duration_s or default_duration_s(reg, init[0])
-    manifest = Manifest(
-        session_id=sid, specimen={"id": cfg.specimen, "kind": reg.kind}, rig=rig.describe(),
-        devices={d.family: d.describe() for d in rig.devices if d.family != "truth"},
+    init = tuple(cfg.initial_action or (decision.constant_action if constant else bundles.policy.constant_action))
+    return TrialSetup(seed, repeat, policy_name, rig, reg, clock, decision, init,
+                      cfg.max_duration_s or default_duration_s(reg, init[0]),
+                      f"{cfg.specimen}_{cfg.protocol}_{policy_name}_r{repeat}_s{seed}")
+
+
+def trial_manifest(cfg: TrialConfig, ts: TrialSetup) -> Manifest:
+    init = ts.initial_action
+    return Manifest(
+        session_id=ts.session_id, specimen={"id": cfg.specimen, "kind": ts.registration.kind},
+        rig=ts.rig.describe(), devices={d.family: d.describe() for d in ts.rig.devices if d.family != "truth"},
         protocol={"name": f"closed_loop_{cfg.protocol}", "v_f": init[0], "n": init[1], "a_p": init[2],
-                  "duration_s": duration, "schedule": [], "policy": policy_name, "repeat": repeat},
-        clock=clock.describe(), software={"name": "rl-macro", "version": SOFTWARE_VERSION, "config": cfg.to_dict()},
-        seed=seed, start_ns=t0)
-    manifest.save(folder)
+                  "duration_s": ts.duration_s, "schedule": [], "policy": ts.policy_name, "repeat": ts.repeat},
+        clock=ts.clock.describe(), software={"name": "rl-macro", "version": SOFTWARE_VERSION, "config": cfg.to_dict()},
+        seed=ts.seed, start_ns=ts.clock.now_ns())
+
+
+def trial_fault(rec, session: SessionRun, safety) -> str | None:
+    """Why a trial did not end as planned, in one line (None when it completed with every device)."""
+    if session.lost:
+        family, message = next(iter(session.lost.items()))
+        return f"{family} lost: {message}"
+    if rec.completed:
+        return None
+    retract = next((d for _, d in safety.events if d.get("action") == "retract"), None)
+    if retract is not None:
+        return f"retract on {retract['cause']}: {retract['reason']}"
+    return f"ended without completing the path ({rec.end_reason})"
+
+
+def run_trial(cfg: TrialConfig, bundles: Bundles, repeat: int, constant: bool, rig=None,
+              wrap=None, constant_action=None, constant_source: str = "bundle") -> dict:
+    """One trial -> its summary dict (also written to ``<session>/summary.json``).
+
+    ``wrap(rig, decision_loop)`` may replace devices or models before the start (fault injection).
+    With ``constant``, ``constant_action`` (v_f, n, a_p) replaces the bundle's constant baseline and
+    ``constant_source`` says where it came from (both land in the summary). A trial that ends on a
+    fault or loses a device is recorded as an ``incomplete`` session, and its summary says why
+    (``session_status``, ``fault``).
+    """
+    ts = prepare_trial(cfg, bundles, repeat, constant, rig, wrap, constant_action)
+    folder = Path(cfg.out) / ts.session_id
     # virtual clock: no idle time, so the loop pumps the writer after its ticks and nothing runs beside one;
     # wall clock: the writer's thread works while the loop sleeps (served rib trial, servo-tick lateness
     # p99 1.6-4.2 ms with the thread against 4.4-5.9 ms pumped)
-    writer = McapSessionWriter(folder / MCAP_NAME, threaded=isinstance(clock, WallClock))
-    writer.start()
-    started = []
-    try:
-        for dev in rig.devices:
-            dev.connect()
-            started.append(dev)
-            dev.start(clock)
-    except DeviceError as exc:  # nothing moved yet: close what opened, keep the session as incomplete
-        for dev in started:
-            dev.stop()
-            dev.close()
-        writer.add_event(clock.now_ns(), "error", {"message": str(exc)}, "error")
-        writer.finish()
-        manifest.notes.append(f"device failed at start: {exc}")
-        manifest.status, manifest.stop_ns = "incomplete", clock.now_ns()
-        manifest.save(folder)
-        raise RuntimeDataError(str(exc)) from None
-    manifest.devices["daq"]["t_first_ns"] = rig.daq.t_first_ns
-    manifest.save(folder)
-    writer.add_event(t0, "start", {"session_id": sid, "policy": policy_name})
-    loop = ClosedLoop(cfg, rig, clock, writer, decision, IiwaKinematics(), init, policy_name, reg)
-    try:
-        rec = loop.run(duration)
-    except BaseException:  # close the session file with its summary, whatever stopped the loop
+    session = SessionRun(folder, ts.rig, ts.clock, trial_manifest(cfg, ts), overwrite=cfg.overwrite,
+                         threaded=isinstance(ts.clock, WallClock))
+    with session:
         try:
-            writer.finish()
-        except WriterError:
-            pass
-        raise
-    finally:
-        for dev in rig.devices:
-            dev.stop()
-            dev.close()
-    for t, detail in loop.safety.events:
-        writer.add_event(t, "safety", detail, "warning")
-    t_stop = clock.now_ns()
-    writer.add_event(t_stop, "stop", {"completed": rec.completed, "end": rec.end_reason})
-    writer.finish()
-    finalise_session(folder, manifest, status="complete", stop_ns=t_stop)
+            session.start_devices()
+        except DeviceStartError as exc:
+            raise RuntimeDataError(f"trial {ts.session_id}: device failed at start: {exc}") from None
+        t0 = session.manifest.start_ns
+        session.event(t0, "start", {"session_id": ts.session_id, "policy": ts.policy_name})
+        loop = ClosedLoop(cfg, session, ts.decision, IiwaKinematics(), ts.initial_action, ts.policy_name,
+                          ts.registration)
+        with torch_threads(1):  # one window per decision tick: a single thread is fastest, and never spins
+            rec = loop.run(ts.duration_s)
+        for t, detail in loop.safety.events:
+            session.event(t, "safety", detail, "warning")
+        fault = trial_fault(rec, session, loop.safety)
+        if fault is not None:
+            session.fault(f"trial ended early: {fault}")
+        outcome = session.finish()
+    summary = summarise_trial(cfg, bundles, ts, loop, rec, folder, t0)
+    summary.update(session_status=outcome.status, fault=fault if outcome.error is None else outcome.error)
+    if constant:
+        summary["constant_action"] = dict(zip(("v_f", "n", "a_p"), ts.decision.constant_action))
+        summary["constant_source"] = constant_source
+    (folder / SUMMARY).write_text(json.dumps(summary, indent=2))
+    return summary
+
+
+def summarise_trial(cfg: TrialConfig, bundles: Bundles, ts: TrialSetup, loop: ClosedLoop, rec, folder: Path,
+                    t0: int) -> dict:
+    """The trial's ``summary.json`` figures (paper sec. V): safety, efficiency, timing, dura."""
+    pol, rig = bundles.policy, ts.rig
     dT = np.concatenate(rec.truth_dT) if rec.truth_dT else None
     dT_dt = rig.plant.dt if dT is not None else bundles.spec.hop_s
     metrics = trial_metrics(rec.decisions, np.array(rec.window_f_rms), bundles.spec.hop_s, dT, dT_dt,
                             pol.config, 1.0 / cfg.decision_hz)
     if dT is None:  # no truth (a real rig): the IR labels of the recorded session
         metrics["max_dT"], metrics["time_over_dT_s"] = ir_label_max_dT(
-            folder, bundles.spec, float(pol.config.get("dT_max_c", 30.0)), bundles.spec.hop_s)
-    dura = False
-    if reg.kind == "skull" and rec.tip_bone_mm:
-        # the twin's own contours where there is a twin (truth); else the registered ones
-        contours = rig.plant.geo.contours if getattr(rig, "plant", None) is not None else reg.contours
-        tip = np.vstack(rec.tip_bone_mm)
-        _, _, _, z_i = contours(np.arctan2(tip[:, 1], tip[:, 0]))
-        dura = bool(np.any(tip[:, 2] < z_i - cfg.safety.dura_margin_mm))
-    summary = {"policy": policy_name, "specimen": cfg.specimen, "protocol": cfg.protocol, "seed": seed,
-               "repeat": repeat, "completed": rec.completed, "end_reason": rec.end_reason, "dura_breach": dura,
-               **metrics, "duration_s": (rec.t_end_ns - t0) / 1e9,
-               "interventions": [d for d in loop.safety.interventions()],
-               "cooling_dwell_s": loop.safety.cooling_dwell_s(rec.t_end_ns),
-               "timing": {"clock": clock.describe()["kind"], "servo_hz": cfg.servo.rate_hz, **rec.timing()},
-               "session": sid}
-    if constant:
-        summary["constant_action"] = dict(zip(("v_f", "n", "a_p"), decision.constant_action))
-        summary["constant_source"] = constant_source
-    (folder / SUMMARY).write_text(json.dumps(summary, indent=2))
-    return summary
+            folder, bundles.spec, float(pol.config.get("dT_max_c", DT_MAX_C)), bundles.spec.hop_s)
+    return {"policy": ts.policy_name, "specimen": cfg.specimen, "protocol": cfg.protocol, "seed": ts.seed,
+            "repeat": ts.repeat, "completed": rec.completed,
+            "end_reason": rec.end_reason, "dura_breach": dura_breach(cfg, ts, rec),
+            **metrics, "duration_s": (rec.t_end_ns - t0) / 1e9,
+            "interventions": loop.safety.interventions(),
+            "cooling_dwell_s": loop.safety.cooling_dwell_s(rec.t_end_ns),
+            "timing": {"clock": ts.clock.describe()["kind"], "servo_hz": cfg.servo.rate_hz, **rec.timing()},
+            "session": ts.session_id}
+
+
+def dura_breach(cfg: TrialConfig, ts: TrialSetup, rec) -> bool:
+    """Did the tip pass below the inner table minus the dura margin (skulls only)? The twin's own
+    contours where there is a twin (truth); else the registered ones."""
+    if ts.registration.kind != "skull" or not rec.tip_bone_mm:
+        return False
+    plant = getattr(ts.rig, "plant", None)
+    contours = plant.geo.contours if plant is not None else ts.registration.contours
+    tip = np.vstack(rec.tip_bone_mm)
+    _, _, _, z_i = contours(np.arctan2(tip[:, 1], tip[:, 0]))
+    return bool(np.any(tip[:, 2] < z_i - cfg.safety.dura_margin_mm))
 
 
 def run(cfg: TrialConfig, progress=None) -> list[dict]:

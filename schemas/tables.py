@@ -96,6 +96,7 @@ EVENT_KINDS: tuple[str, ...] = (
     "spindle_fault",
     "note",
     "belief",
+    "phase",
 )
 """Every event kind a recorder or trial writes; ``acq check`` refuses others."""
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
@@ -62,3 +63,21 @@ def straight(p0_mm: np.ndarray, p1_mm: np.ndarray, spacing_mm: float) -> np.ndar
     n = max(1, int(np.ceil(np.linalg.norm(p1 - p0) / spacing_mm)))
     u = np.linspace(0.0, 1.0, n + 1)[:, None]
     return p0 + u * (p1 - p0)
+
+
+class Planner(Protocol):
+    """What the closed loop asks of a planner; the rib line and the skull spiral both provide it."""
+
+    kind: str
+
+    def initial(self, p_now_bone_mm: np.ndarray, a_p: float) -> Waypoints:
+        """The first buffer from the tip's bone-frame position [mm] at depth or pitch ``a_p`` [mm]."""
+
+    def replan(self, p_ref_bone_mm: np.ndarray, a_p: float, cutting: bool) -> Waypoints | str:
+        """A new buffer from the reference pose at ``a_p``, or the reason the change is refused."""
+
+    def dura_limit_z_mm(self, p_bone_mm: np.ndarray, margin_mm: float = 0.0) -> float:
+        """Lowest allowed tip height [mm] at this point."""
+
+    def follow(self, waypoints: Waypoints, i_next: int) -> None:
+        """The servo is cutting towards waypoint ``i_next`` of ``waypoints`` (a spiral tracks its phase)."""

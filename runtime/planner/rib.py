@@ -80,6 +80,10 @@ class LinePlanner:
         pts = np.vstack([ramp, rest]) if len(rest) else ramp
         return Waypoints.from_bone(pts, self.origin_mm, kind=CUT)
 
-    def dura_limit_z_mm(self, p_bone_mm: np.ndarray) -> float:
-        """Lowest allowed tip height [mm] at this point: the deepest allowed cut (no dura under a rib)."""
+    def dura_limit_z_mm(self, p_bone_mm: np.ndarray, margin_mm: float = 0.0) -> float:
+        """Lowest allowed tip height [mm] at this point: the deepest allowed cut. There is no dura under a
+        rib, so the dura margin does not apply."""
         return -self.a_p_limits[1]
+
+    def follow(self, waypoints: Waypoints, i_next: int) -> None:
+        """A line needs no tracking of its progress."""

@@ -97,7 +97,7 @@ class SpiralPlanner:
         self.dh_max_mm = float(np.max(z_o - z_i))
         self.rho_mean = float(np.mean(rho_o))
         self.pitch: float | None = None
-        self.phi_now = phi_start
+        self.phi_hint = phi_start  # the unwrapped phase the servo is cutting at (see follow)
 
     def clearance(self, phi) -> np.ndarray:
         """Delta H(phi) = z_o - z_i [mm]."""
@@ -139,8 +139,16 @@ class SpiralPlanner:
         _, z_o, _, _ = self.contours(np.array([phi_j]))
         return float(z_o[0] - p_bone_mm[2])
 
-    def replan(self, p_ref_bone_mm: np.ndarray, pitch_mm: float, cutting: bool, phi_hint: float) -> Waypoints | str:
-        """New buffer for pitch ``pitch_mm`` from the reference pose (eq. 15), or the rejection reason."""
+    def follow(self, waypoints: Waypoints, i_next: int) -> None:
+        """Keep the phase of the last waypoint passed, so a re-plan picks the current lap's branch."""
+        if i_next < len(waypoints):
+            self.phi_hint = float(waypoints.phase[max(i_next - 1, 0)])
+
+    def replan(self, p_ref_bone_mm: np.ndarray, pitch_mm: float, cutting: bool,
+               phi_hint: float | None = None) -> Waypoints | str:
+        """New buffer for pitch ``pitch_mm`` from the reference pose (eq. 15), or the rejection reason.
+        ``phi_hint`` picks the lap (default: the phase :meth:`follow` tracked)."""
+        phi_hint = self.phi_hint if phi_hint is None else phi_hint
         if not pitch_mm > 0:
             return f"pitch {pitch_mm} mm must be > 0"
         if not cutting:

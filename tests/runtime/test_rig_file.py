@@ -140,15 +140,28 @@ def test_the_register_command_writes_and_checks_a_registration(tmp_path):
     assert res.exit_code == 2 and "width_mm: a rib needs a width" in res.output
 
 
-def test_a_daq_lost_mid_trial_retracts_with_the_cause_logged(bundles, bundles_dir, tmp_path):
-    """The DAQ server goes away 2 s into a wall-clock trial: the loop stops reading it, the stale-DAQ
-    watchdog holds and then retracts, and the session stays valid with the device's error in it."""
+def _unplug_after(calls, server_stop, n_reads):
+    """Start a thread that calls ``server_stop`` once the DAQ server has served ``n_reads`` reads."""
     import threading
     import time
 
+    def unplug():
+        t_end = time.monotonic() + 30
+        while calls["ReadAnalogF64"] < n_reads and time.monotonic() < t_end:
+            time.sleep(0.02)
+        server_stop()
+
+    threading.Thread(target=unplug, daemon=True).start()
+
+
+def test_a_daq_lost_mid_trial_retracts_and_leaves_a_valid_incomplete_session(bundles, bundles_dir, tmp_path):
+    """The DAQ server goes away 2 s into a wall-clock trial: the loop stops reading it, the stale-DAQ
+    watchdog holds and then retracts, and the session is incomplete, with the loss in its notes, events
+    and gap counter, and passes ``acq check``."""
     from acq.devices.served_twin import ServedTwin
+    from acq.inspect import check_session
     from runtime.config import TrialConfig
-    from runtime.trial import make_rig, run_trial
+    from runtime.trial import closed_loop_rig, run_trial
     from schemas import open_session
 
     obs, pol = bundles_dir
@@ -157,23 +170,49 @@ def test_a_daq_lost_mid_trial_retracts_with_the_cause_logged(bundles, bundles_di
         (tmp_path / "rig.toml").write_text(served.rig_file_text())
         cfg = TrialConfig(policy=pol, observer=obs, out=tmp_path / "trials", specimen="rib-04", trials=1,
                           rig=str(tmp_path / "rig.toml"), registration=tmp_path / "reg.toml")
-
-        daq_server = served.daq_server
-
-        def unplug():  # after about 2 s of 20 ms reads
-            t_end = time.monotonic() + 30
-            while daq_server.calls["ReadAnalogF64"] < 100 and time.monotonic() < t_end:
-                time.sleep(0.02)
-            daq_server.stop()
-
-        threading.Thread(target=unplug, daemon=True).start()
-        s = run_trial(cfg, bundles, 0, constant=True, rig=make_rig(cfg, 0))
+        _unplug_after(served.daq_server.calls, served.daq_server.stop, 100)  # about 2 s of 20 ms reads
+        s = run_trial(cfg, bundles, 0, constant=True, rig=closed_loop_rig(cfg, 0))
     assert not s["completed"] and s["end_reason"] == "daq_stale", s["end_reason"]
     acts = [(i["cause"], i["action"]) for i in s["interventions"]]
     assert acts[-2:] == [("daq_stale", "hold"), ("daq_stale", "retract")], acts
-    sess = open_session(tmp_path / "trials" / s["session"])
-    errors = [json.loads(d) for k, d in zip(sess.events["kind"], sess.events["detail"]) if k == "error"]
-    assert any(e.get("device") == "daq" for e in errors)
+    assert s["session_status"] == "incomplete" and s["fault"].startswith("daq lost: "), s["fault"]
+    folder = tmp_path / "trials" / s["session"]
+    sess = open_session(folder)
+    m = sess.manifest
+    assert m.status == "incomplete" and m.counters["gaps"]["daq"] >= 1, (m.status, m.counters)
+    assert any(n.startswith("device lost: daq:") for n in m.notes), m.notes
+    details = [json.loads(d) for k, d in zip(sess.events["kind"], sess.events["detail"]) if k in ("error", "gap")]
+    assert any(e.get("device") == "daq" for e in details)
+    assert any(e.get("reason") == "device lost" for e in details)
+    report = check_session(folder)
+    assert report.ok, report.faults
+
+
+def test_runtime_run_exits_1_naming_the_trial_when_the_served_rig_dies_mid_cut(bundles_dir, tmp_path):
+    """Every server of the served twin is killed during the cut: ``runtime run`` retracts, exits 1 and
+    says which trial failed and why; the session is incomplete and ``acq check`` accepts it."""
+    from click.testing import CliRunner
+
+    from acq.cli import main as acq_cli
+    from acq.devices.served_twin import ServedTwin
+    from runtime.cli import main
+    from schemas import load_manifest
+
+    obs, pol = bundles_dir
+    SpecimenRegistration.from_twin(_plant("rib-05")).save(tmp_path / "reg.toml")
+    with ServedTwin("rib-05", tmp_path / "frames", dds_domain=DOMAIN + 3, lifetime_s=60) as served:
+        (tmp_path / "rig.toml").write_text(served.rig_file_text())
+        _unplug_after(served.daq_server.calls, served.stop, 150)  # about 3 s in
+        res = CliRunner().invoke(main, ["run", "--rig", str(tmp_path / "rig.toml"), "--registration",
+                                        str(tmp_path / "reg.toml"), "--specimen", "rib-05", "--policy", str(pol),
+                                        "--observer", str(obs), "--trials", "1", "--constant",
+                                        "--out", str(tmp_path / "trials")])
+    assert res.exit_code == 1, res.output
+    sid = "rib-05_line_constant_r0_s0"
+    assert f"trial {sid}: " in res.output and " lost: " in res.output, res.output
+    m = load_manifest(tmp_path / "trials" / sid)
+    assert m.status == "incomplete" and any(n.startswith("device lost: ") for n in m.notes), m.notes
+    assert CliRunner().invoke(acq_cli, ["check", str(tmp_path / "trials" / sid)]).exit_code == 0
 
 
 def test_a_skull_spiral_on_the_served_rig_never_stalls_the_servo(bundles, bundles_dir, tmp_path):
@@ -184,7 +223,7 @@ def test_a_skull_spiral_on_the_served_rig_never_stalls_the_servo(bundles, bundle
     ``test_planner.py``."""
     from acq.devices.served_twin import ServedTwin
     from runtime.config import SafetyConfig, TrialConfig
-    from runtime.trial import make_rig, run_trial
+    from runtime.trial import closed_loop_rig, run_trial
 
     obs, pol = bundles_dir
     SpecimenRegistration.from_twin(_plant("skull-a")).save(tmp_path / "reg.toml")
@@ -194,7 +233,7 @@ def test_a_skull_spiral_on_the_served_rig_never_stalls_the_servo(bundles, bundle
                           trials=1, rig=str(tmp_path / "rig.toml"), registration=tmp_path / "reg.toml",
                           max_duration_s=7.0,
                           safety=SafetyConfig(daq_timeout_s=0.5, robot_timeout_s=0.5, camera_timeout_s=1.0))
-        s = run_trial(cfg, bundles, 0, constant=False, rig=make_rig(cfg, 0))
+        s = run_trial(cfg, bundles, 0, constant=False, rig=closed_loop_rig(cfg, 0))
         layers = set(served.truth_layers)
     causes = {i["cause"] for i in s["interventions"]}
     assert s["end_reason"] == "timeout" and not s["dura_breach"], s["interventions"]

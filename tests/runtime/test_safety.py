@@ -10,7 +10,13 @@ S = 1_000_000_000
 
 def status(t_s, dT_hat=None, bound=None, f=5.0):
     t = int(t_s * S)
-    return SensorStatus(t, t, t, t, 0.0, f, dT_hat, 0.0, dT_bound_c=bound)
+    return seen(t, 0.0, f, dT_hat, 0.0, dT_bound_c=bound)
+
+
+def seen(t, unchanged_s, f, dT_hat, track, daq=True, **kw):
+    """A status at ``t`` [ns] with camera and robot fresh, the DAQ fresh unless ``daq`` is False."""
+    return SensorStatus(t_ns=t, last_daq_ns=t if daq else None, last_camera_ns=t, last_robot_ns=t,
+                        daq_unchanged_s=unchanged_s, f_rms_n=f, dT_hat_c=dT_hat, tracking_error_mm=track, **kw)
 
 
 def test_bound_above_hard_limit_retracts_even_when_dT_hat_is_low():
@@ -54,9 +60,9 @@ def test_dwell_can_be_switched_off():
 
 def test_watchdog_hold_then_retract_and_temperature_without_cues():
     sup = SafetySupervisor(SafetyConfig(hold_s=0.3), 0)
-    stale = SensorStatus(int(0.5 * S), None, int(0.5 * S), int(0.5 * S), 0.0, None, None, None)
+    stale = seen(int(0.5 * S), 0.0, None, None, None, daq=False)
     assert sup.update(stale) == HOLD  # no DAQ block since the start, 0.5 s > 0.1 s
-    late = SensorStatus(int(0.9 * S), None, int(0.9 * S), int(0.9 * S), 0.0, None, None, None)
+    late = seen(int(0.9 * S), 0.0, None, None, None, daq=False)
     assert sup.update(late) == RETRACT and sup.retract_cause == "daq_stale"
     assert SafetySupervisor.temperature(late) == (None, "")
 
@@ -66,9 +72,9 @@ def test_a_sensor_fault_is_named_as_the_cause_of_the_decision_fault_it_produced(
     sup = SafetySupervisor(SafetyConfig(hold_s=0.3, frozen_window_s=0.1), 0)
     sup.decision_fault("observer: history contains NaN or infinite values")
     t = lambda s: int(s * S)  # noqa: E731
-    assert sup.update(SensorStatus(t(3.10), t(3.10), t(3.10), t(3.10), 0.05, 5.0, 10.0, 0.0)) == HOLD
-    assert sup.update(SensorStatus(t(3.12), t(3.12), t(3.12), t(3.12), 0.12, 5.0, 10.0, 0.0)) == HOLD
-    assert sup.update(SensorStatus(t(3.41), t(3.41), t(3.41), t(3.41), 0.41, 5.0, 10.0, 0.0)) == RETRACT
+    assert sup.update(seen(t(3.10), 0.05, 5.0, 10.0, 0.0)) == HOLD
+    assert sup.update(seen(t(3.12), 0.12, 5.0, 10.0, 0.0)) == HOLD
+    assert sup.update(seen(t(3.41), 0.41, 5.0, 10.0, 0.0)) == RETRACT
     assert sup.retract_cause == "daq_frozen"
     ev = sup.interventions()[-1]
     assert ev["action"] == "retract" and "force codes unchanged" in ev["reason"] and "decision" in ev["reason"]

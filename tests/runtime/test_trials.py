@@ -212,32 +212,32 @@ def test_thermal_bound_cools_a_cut_the_observer_underestimates(bundles_dir, bund
 def test_a_pitch_command_after_the_path_is_done_never_restarts_it(bundles_dir, bundles, tmp_path):
     from acq.clock import VirtualClock
     from acq.devices.twin import TwinRig
-    from acq.writer import McapSessionWriter
+    from acq.session import SessionRun
     from runtime.belief import DecisionLoop
     from runtime.kinematics import IiwaKinematics
     from runtime.loop import ClosedLoop
     from runtime.registration import SpecimenRegistration
+    from schemas import Manifest
 
     cfg = cfg_for(bundles_dir, tmp_path)
     rig, clock = TwinRig("rib-02", seed=0, protocol="closed_loop"), VirtualClock()
-    with McapSessionWriter(tmp_path / "raw.mcap") as writer:
-        for dev in rig.devices:
-            dev.connect()
-            dev.start(clock)
+    manifest = Manifest(session_id="pitch", specimen={"id": "rib-02", "kind": "rib"}, rig=rig.describe(),
+                        devices={d.family: d.describe() for d in rig.devices if d.family != "truth"},
+                        protocol={"name": "closed_loop_line"}, clock=clock.describe(), software={},
+                        start_ns=clock.now_ns())
+    with SessionRun(tmp_path / "pitch", rig, clock, manifest, threaded=False) as session:
+        session.start_devices()
         decision = DecisionLoop(bundles.spec, bundles.observer, bundles.policy, constant=True)
-        loop = ClosedLoop(cfg, rig, clock, writer, decision, IiwaKinematics(), bundles.policy.constant_action,
+        loop = ClosedLoop(cfg, session, decision, IiwaKinematics(), bundles.policy.constant_action,
                           "constant", SpecimenRegistration.from_twin(rig.plant))
         loop.start()
-        loop._replan(clock.now_ns(), loop.a_p + 0.3)  # before the cut: a new approach at the new depth
-        assert loop.a_p == pytest.approx(bundles.policy.constant_action[2] + 0.3)
+        loop._replan(clock.now_ns(), loop.cmd.a_p + 0.3)  # before the cut: a new approach at the new depth
+        assert loop.cmd.a_p == pytest.approx(bundles.policy.constant_action[2] + 0.3)
         s = loop.servo
         s.i_next = len(s.wp)  # the whole path is done, the final retract not yet begun
         done = s.wp
-        loop._replan(clock.now_ns(), loop.a_p - 0.3)
+        loop._replan(clock.now_ns(), loop.cmd.a_p - 0.3)
         assert loop.servo.wp is done and loop.servo.finished
-        for dev in rig.devices:
-            dev.stop()
-            dev.close()
 
 
 def test_decision_period_check_compares_whole_nanoseconds_and_suggests_a_rate_that_passes():
