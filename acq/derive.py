@@ -21,7 +21,7 @@ from mcap_protobuf.decoder import DecoderFactory
 
 from schemas import tables as S
 from schemas import topics as T
-from schemas.rig import FORCE_CHANNELS
+from schemas.rig import AUDIO_CHANNEL, FORCE_CHANNELS
 
 
 @dataclass
@@ -198,8 +198,8 @@ def write_tables(folder: Path, tables: dict[str, pa.Table]) -> list[str]:
 
 
 def audio_scale(manifest_devices: dict) -> float:
-    """Pa per ADC code of the microphone channel ``p``."""
+    """Pa per ADC code of the microphone channel (``schemas.rig.AUDIO_CHANNEL``)."""
     for ch in manifest_devices["daq"]["channels"]:
-        if ch["name"] == "p":
+        if ch["name"] == AUDIO_CHANNEL:
             return float(ch["scale"])
-    raise KeyError("the DAQ has no microphone channel 'p'")
+    raise KeyError(f"the DAQ has no microphone channel {AUDIO_CHANNEL!r}")

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from schemas.rig import AUDIO_CHANNEL, FORCE_CHANNELS, FORCE_UNITS, RIG_LIMITS
+from schemas.rig import AUDIO_CHANNEL, DT_MAX_C, F_MAX_N, FORCE_CHANNELS, FORCE_UNITS, RIG_LIMITS
 
 NI9220_MAX_FS_HZ = 100_000.0
 """NI-9220: simultaneous sampling up to 100 kS/s per channel."""
@@ -62,7 +62,7 @@ _SCHEMA: dict[str, dict[str, tuple[tuple[type, ...], bool, Any]]] = {
               "command_type": ((str,), False, "lbr_joint_position"), "rate_hz": (_NUM, False, 100.0),
               "stale_s": (_NUM, False, 0.1), "model": ((str,), False, "KUKA LBR iiwa 14 R820"),
               "connect_timeout_s": (_NUM, False, 3.0)},
-    "limits": {"f_max_n": (_NUM, False, 27.0), "dT_max_c": (_NUM, False, 30.0), "v_f_mm_s": ((list,), False, None),
+    "limits": {"f_max_n": (_NUM, False, F_MAX_N), "dT_max_c": (_NUM, False, DT_MAX_C), "v_f_mm_s": ((list,), False, None),
                "n_rpm": ((list,), False, None), "a_p_mm": ((list,), False, None)},
 }
 _TABLES = {"": None, "twin": None, "daq": None, "camera": None, "spindle": None, "robot": None, "limits": None}

@@ -21,6 +21,7 @@ import numpy as np
 import polars as pl
 
 from schemas import SOFTWARE_VERSION, SessionFormatError, open_session, write_json_atomic
+from schemas.align import asof
 
 from .batch import extract_batch
 from .spec import FeatureSpec
@@ -83,7 +84,7 @@ def session_rows(folder: Path, spec: FeatureSpec) -> tuple[pl.DataFrame, dict]:
     end_idx = spec.window_end_index(np.arange(n_win))
     t_ns = t_first + np.round((end_idx - 1) * (1e9 / fs)).astype(np.int64)  # last sample in the window
     spindle = s.spindle.sort("t_ns")
-    n_rpm = _asof(spindle["t_ns"].to_numpy(), spindle["n_meas"].to_numpy(), t_ns, default=np.nan)
+    n_rpm = asof(spindle["t_ns"].to_numpy(), spindle["n_meas"].to_numpy(), t_ns, default=np.nan)
     n_rpm = np.where(np.isfinite(n_rpm) & (n_rpm > 0), n_rpm, float(m.protocol.get("n", 20000.0)))
     feats = extract_batch(force, audio, spec, n_rpm=n_rpm)
     acts = s.actions().sort("t_ns")
@@ -96,7 +97,7 @@ def session_rows(folder: Path, spec: FeatureSpec) -> tuple[pl.DataFrame, dict]:
         "t_ns": t_ns,
     }
     for a in ("v_f", "n", "a_p"):
-        cols[a] = _asof(acts["t_ns"].to_numpy(), acts[a].to_numpy(), t_ns, default=float(acts[a][0]))
+        cols[a] = asof(acts["t_ns"].to_numpy(), acts[a].to_numpy(), t_ns, default=float(acts[a][0]))
     for name in spec.feature_names:
         cols[name] = feats[name]
     labels = label_session(s)
@@ -108,13 +109,6 @@ def session_rows(folder: Path, spec: FeatureSpec) -> tuple[pl.DataFrame, dict]:
     cols["episode_end"] = np.arange(n_win) == n_win - 1
     info = {"latency_s": labels.latency_s, "label_coverage": float(np.mean(ok))}
     return pl.DataFrame(cols), info
-
-
-def _asof(t_src: np.ndarray, v_src: np.ndarray, t: np.ndarray, default: float) -> np.ndarray:
-    """Value in force at each ``t``: the last source sample at or before it (never a later one)."""
-    i = np.searchsorted(t_src, t, side="right") - 1
-    out = np.where(i >= 0, v_src[np.clip(i, 0, None)] if len(v_src) else default, default)
-    return out.astype(np.float64)
 
 
 def _build_one(folder: str, out: str, spec_dict: dict) -> tuple[str, str, int, dict]:

@@ -29,6 +29,8 @@ import polars as pl
 from scipy.ndimage import binary_erosion
 from scipy.signal import lfilter
 
+from schemas.align import asof
+
 from .camera import CameraModel
 from .radiometry import raw_to_celsius
 
@@ -103,7 +105,7 @@ def label_session(session, config: LabelConfig = LabelConfig()) -> SessionLabels
     quat = robot.select(["qx", "qy", "qz", "qw"]).to_numpy()
     acts = session.actions().sort("t_ns")
     frames_t = session.ir["t_ns"].to_numpy()
-    a_p = _asof(acts["t_ns"].to_numpy(), acts["a_p"].to_numpy(), frames_t, float(acts["a_p"][0]))
+    a_p = asof(acts["t_ns"].to_numpy(), acts["a_p"].to_numpy(), frames_t, float(acts["a_p"][0]))
 
     ft = session.force["t_ns"].to_numpy()
     fxyz = session.force.select(["fx", "fy", "fz"]).to_numpy()
@@ -140,7 +142,7 @@ def label_session(session, config: LabelConfig = LabelConfig()) -> SessionLabels
     after_cut = (frames_t > first_cut_ns) if first_cut_ns is not None else np.zeros(n, bool)
     flag[(flag == FLAG_OK) & after_cut & ~cutting_at] = "not_cutting"
     # the cutter covers the surface it has just cut until it has moved on by about its radius
-    v_f = _asof(acts["t_ns"].to_numpy(), acts["v_f"].to_numpy(), frames_t, float(acts["v_f"][0]))
+    v_f = asof(acts["t_ns"].to_numpy(), acts["v_f"].to_numpy(), frames_t, float(acts["v_f"][0]))
     onsets = env_t[1:][np.diff(cut_env.astype(int)) == 1] if cut_env.any() else np.array([], np.int64)
     if cut_env[0]:
         onsets = np.r_[env_t[0], onsets]
@@ -166,11 +168,6 @@ def _saline_temp_c(manifest) -> float | None:
             if key in src and (src.get("irrigation", True) is not False):
                 return float(src[key])
     return None
-
-
-def _asof(t_src, v_src, t, default):
-    i = np.searchsorted(t_src, t, side="right") - 1
-    return np.where(i >= 0, np.asarray(v_src, float)[np.clip(i, 0, None)], default)
 
 
 def _region_stats(temp, cam: CameraModel, surface_pt, tip, axis, saline_c, cfg: LabelConfig):

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from features import FeatureSpec, StreamingExtractor
+from schemas.rig import rig_limits_low_high
 
 
 @dataclass
@@ -46,11 +47,12 @@ class DecisionLoop:
     constant_action : (3,) or None
         With ``constant``, this action instead of the bundle's (e.g. a learned trial's temporal mean).
     action_range : ((3,), (3,))
-        Lowest and highest acceptable action [v_f mm/s, n rpm, a_p mm]; outside -> fault.
+        Lowest and highest acceptable action [v_f mm/s, n rpm, a_p mm]; outside -> fault (default: the
+        rig's limits, ``schemas.rig.RIG_LIMITS``).
     """
 
     def __init__(self, spec: FeatureSpec, observer, policy, constant: bool = False,
-                 action_range=((0.2, 5000.0, 0.1), (8.0, 40000.0, 2.0)), constant_action=None) -> None:
+                 action_range=rig_limits_low_high(), constant_action=None) -> None:
         self.spec, self.observer, self.policy, self.constant = spec, observer, policy, constant
         self.constant_action = tuple(float(x) for x in (constant_action or policy.constant_action))
         self.extractor = StreamingExtractor(spec)

@@ -5,9 +5,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-#: the policy's safety thresholds (paper sec. V): F_max [N], dT_max [C]
-F_MAX_N = 27.0
-DT_MAX_C = 30.0
+from schemas.rig import DT_MAX_C, F_MAX_N  # the policy's safety thresholds (paper sec. V), one home
 
 
 @dataclass(frozen=True)

@@ -7,6 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
+from schemas.rig import CUTTER_RADIUS_MM, DT_MAX_C, F_MAX_N
+
 from .belief import Decision
 
 SUMMARY = "summary.json"
@@ -46,7 +48,7 @@ def trial_metrics(decisions: list[Decision], window_f_rms: np.ndarray, hop_s: fl
     """
     from training.policy.reward import reward, safety_penalty
 
-    f_max, dT_max = float(reward_cfg.get("f_max_n", 27.0)), float(reward_cfg.get("dT_max_c", 30.0))
+    f_max, dT_max = float(reward_cfg.get("f_max_n", F_MAX_N)), float(reward_cfg.get("dT_max_c", DT_MAX_C))
     f = np.asarray(window_f_rms, dtype=float)
     valid = [d for d in decisions if d.valid]
     out = {"max_force": float(f.max()) if f.size else 0.0,
@@ -67,7 +69,7 @@ def trial_metrics(decisions: list[Decision], window_f_rms: np.ndarray, hop_s: fl
         fr = np.array([d.f_rms for d in valid])
         th = np.array([d.dT_hat for d in valid])
         r = reward(v, ap, fr, th, float(reward_cfg.get("w_eff", 1.0)), float(reward_cfg.get("w_safe", 1.0)),
-                   f_max, dT_max, float(reward_cfg.get("cutter_radius_mm", 2.0)))
+                   f_max, dT_max, float(reward_cfg.get("cutter_radius_mm", CUTTER_RADIUS_MM)))
         out["return"] = float(r.sum())
         out["penalty_activations"] = int(np.count_nonzero(safety_penalty(fr, th, f_max, dT_max) > 0))
     else:

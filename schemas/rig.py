@@ -45,7 +45,18 @@ ACTION_UNITS: dict[str, str] = {"v_f": "mm/s", "n": "rpm", "a_p": "mm"}
 
 # Paper's safety thresholds (section V-A).
 F_MAX_N: float = 27.0
+"""The policy's force threshold F_max [N] (eq. 9; the runtime's hard limit sits a margin above it)."""
 DT_MAX_C: float = 30.0
+"""The policy's temperature-rise threshold dT_max [C] (eq. 9)."""
+
+CUTTER_RADIUS_MM: float = 2.0
+"""Radius R of the 4 mm ball-end cutter [mm] (section III; eq. 8's contact angle)."""
+
+
+def rig_limits_low_high() -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """``RIG_LIMITS`` as (lowest, highest) (v_f mm/s, n rpm, a_p mm) triples."""
+    keys = ("v_f", "n", "a_p")
+    return tuple(RIG_LIMITS[k][0] for k in keys), tuple(RIG_LIMITS[k][1] for k in keys)
 
 
 def check_action(v_f: float, n: float, a_p: float) -> None:

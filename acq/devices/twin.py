@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from schemas.align import quantise
 from twin import LineProtocol, TwinPlant, specimen_from_id
 from twin import TwinRig as TwinRigParams
 
@@ -110,7 +111,7 @@ class TwinDaq(DaqDevice):
                 self.counters.gaps += 1
                 self.counters.events.append(("gap", "warning", {"stream": "daq", "expected_index": self._expected,
                                                                 "got_index": first}))
-            codes = np.clip(np.rint(volts / self._lsb), -32768, 32767).astype(np.int16)
+            codes = quantise(volts, self._lsb)
             out.append(AnalogBlock(first, codes))
             self._expected = first + len(codes)
         return out

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from schemas.rig import CUTTER_RADIUS_MM, RIG_LIMITS
+
 from .path import APPROACH, CUT, Waypoints, straight
 
 
@@ -29,9 +31,9 @@ class LinePlanner:
 
     kind = "line"
 
-    def __init__(self, width_mm: float, origin_mm: np.ndarray, cutter_radius_mm: float = 2.0,
+    def __init__(self, width_mm: float, origin_mm: np.ndarray, cutter_radius_mm: float = CUTTER_RADIUS_MM,
                  pre_cut_mm: float = 4.0, post_cut_mm: float = 3.0, y_mm: float = 0.0, spacing_mm: float = 0.1,
-                 ramp_slope: float = 0.5, a_p_limits_mm: tuple[float, float] = (0.1, 2.0)) -> None:
+                 ramp_slope: float = 0.5, a_p_limits_mm: tuple[float, float] = RIG_LIMITS["a_p"]) -> None:
         if not width_mm > 0:
             raise ValueError(f"width_mm must be > 0, got {width_mm}")
         if not 0 < ramp_slope <= 1:
