@@ -58,14 +58,90 @@ def _read_messages(path: Path):
             yield "__truncated__", str(exc), 0
 
 
+class _Collected:
+    """Messages of ``raw.mcap`` gathered per table, one method per topic."""
+
+    LEVELS = {1: "debug", 2: "info", 3: "warning", 4: "error", 5: "fatal"}
+
+    def __init__(self) -> None:
+        self.force_blocks, self.audio_blocks, self.ir_rows = [], [], []
+        self.rob, self.spin, self.truth = defaultdict(list), defaultdict(list), defaultdict(list)
+        self.events, self.tir = defaultdict(list), defaultdict(list)
+        self.handlers = {T.TOPIC_FORCE: self.force, T.TOPIC_AUDIO: self.audio, T.TOPIC_IR: self.ir,
+                         T.TOPIC_JOINTS: self.joints, T.TOPIC_JOINTS_CMD: self.joints_cmd, T.TOPIC_TCP: self.tcp,
+                         T.TOPIC_TCP_CMD: self.tcp_cmd, T.TOPIC_SPINDLE: self.spindle, T.TOPIC_TRUTH: self.truth_row,
+                         T.TOPIC_TRUTH_IR: self.truth_ir, T.TOPIC_EVENTS: self.event}
+
+    def force(self, msg) -> None:
+        codes = np.frombuffer(msg.data, dtype="<i2").reshape(-1, len(msg.channels))
+        self.force_blocks.append((int(msg.first_index), T.stamp_ns(msg.timestamp), msg.sample_rate,
+                                  list(msg.channels), np.asarray(msg.scale), codes))
+
+    def audio(self, msg) -> None:
+        self.audio_blocks.append((T.stamp_ns(msg.timestamp), msg.sample_rate, np.frombuffer(msg.data, "<i2")))
+
+    def ir(self, msg) -> None:
+        self.ir_rows.append((T.stamp_ns(msg.timestamp), int(msg.frame_id.split(":")[-1]), msg.width, msg.height,
+                             msg.data))
+
+    def joints(self, msg) -> None:
+        self.rob["q"].append([j.position for j in msg.joints])
+        self.rob["t_ns"].append(T.stamp_ns(msg.timestamp))
+
+    def joints_cmd(self, msg) -> None:
+        self.rob["q_cmd"].append([j.position for j in msg.joints])
+
+    def tcp(self, msg) -> None:
+        p, o = msg.pose.position, msg.pose.orientation
+        self.rob["pose"].append((p.x, p.y, p.z, o.x, o.y, o.z, o.w))
+
+    def tcp_cmd(self, msg) -> None:
+        p = msg.pose.position
+        self.rob["pos_cmd"].append((p.x, p.y, p.z))
+
+    def spindle(self, msg) -> None:
+        for k, v in (("t_ns", T.stamp_ns(msg.timestamp)), ("n_cmd", msg.n_cmd), ("n_meas", msg.n_meas),
+                     ("fault", msg.fault)):
+            self.spin[k].append(v)
+
+    def truth_row(self, msg) -> None:
+        for k in ("dT", "layer", "hardness", "depth_mm", "cutting"):
+            self.truth[k].append(getattr(msg, k))
+        self.truth["t_ns"].append(T.stamp_ns(msg.timestamp))
+
+    def truth_ir(self, msg) -> None:
+        self.tir["t_ns"].append(T.stamp_ns(msg.timestamp))
+        self.tir["exposure_t_ns"].append(T.stamp_ns(msg.exposure))
+        self.tir["occluded"].append(msg.occluded)
+
+    def event(self, msg) -> None:
+        self.events["t_ns"].append(T.stamp_ns(msg.timestamp))
+        self.events["kind"].append(msg.name)
+        self.events["level"].append(self.LEVELS.get(msg.level, "info"))
+        self.events["detail"].append(msg.message)
+
+    def tables(self, daq_t_first_ns: int | None, audio_scale: float) -> dict[str, pa.Table]:
+        out: dict[str, pa.Table] = {}
+        out["force"] = _force_table(self.force_blocks, daq_t_first_ns)
+        out["audio"] = _audio_table(self.audio_blocks, self.force_blocks, daq_t_first_ns, audio_scale)
+        out["ir"] = pa.Table.from_arrays(
+            [pa.array([r[i] for r in self.ir_rows], type=f.type) for i, f in enumerate(S.IR)], schema=S.IR)
+        out["robot"] = _robot_table(self.rob)
+        out["spindle"] = pa.Table.from_pydict({k: self.spin[k] for k in S.SPINDLE.names}, schema=S.SPINDLE)
+        out["events"] = pa.Table.from_pydict({k: self.events[k] for k in S.EVENTS.names}, schema=S.EVENTS)
+        if self.truth["t_ns"]:
+            out["truth"] = pa.Table.from_pydict({k: self.truth[k] for k in S.TRUTH.names}, schema=S.TRUTH)
+        if self.tir["t_ns"]:
+            out["truth_ir"] = pa.Table.from_pydict({k: self.tir[k] for k in S.TRUTH_IR.names}, schema=S.TRUTH_IR)
+        return out
+
+
 def derive_tables(mcap_path: Path, *, daq_t_first_ns: int | None = None, audio_scale: float = 1.0) -> Derived:
     """Read ``raw.mcap`` and build every table (see ``schemas.tables``).
 
-    ``audio_scale`` [Pa per code] converts the pcm-s16 microphone codes (the manifest's channel ``p``).
+    ``audio_scale`` [Pa per code] converts the pcm-s16 microphone codes (the manifest's audio channel).
     """
-    force_blocks, audio_blocks, ir_rows = [], [], []
-    rob = defaultdict(list)
-    spin, truth, events, tir = defaultdict(list), defaultdict(list), defaultdict(list), defaultdict(list)
+    got = _Collected()
     truncated, last_t, n_msgs = False, 0, 0
     for topic, msg, log_time in _read_messages(Path(mcap_path)):
         if topic == "__truncated__":
@@ -73,57 +149,10 @@ def derive_tables(mcap_path: Path, *, daq_t_first_ns: int | None = None, audio_s
             break
         n_msgs += 1
         last_t = max(last_t, log_time)
-        if topic == T.TOPIC_FORCE:
-            codes = np.frombuffer(msg.data, dtype="<i2").reshape(-1, len(msg.channels))
-            force_blocks.append((int(msg.first_index), T.stamp_ns(msg.timestamp), msg.sample_rate,
-                                 list(msg.channels), np.asarray(msg.scale), codes))
-        elif topic == T.TOPIC_AUDIO:
-            audio_blocks.append((T.stamp_ns(msg.timestamp), msg.sample_rate, np.frombuffer(msg.data, "<i2")))
-        elif topic == T.TOPIC_IR:
-            ir_rows.append((T.stamp_ns(msg.timestamp), int(msg.frame_id.split(":")[-1]), msg.width, msg.height,
-                            msg.data))
-        elif topic in (T.TOPIC_JOINTS, T.TOPIC_JOINTS_CMD):
-            key = "q" if topic == T.TOPIC_JOINTS else "q_cmd"
-            rob[key].append([j.position for j in msg.joints])
-            if key == "q":
-                rob["t_ns"].append(T.stamp_ns(msg.timestamp))
-        elif topic in (T.TOPIC_TCP, T.TOPIC_TCP_CMD):
-            p, o = msg.pose.position, msg.pose.orientation
-            if topic == T.TOPIC_TCP:
-                rob["pose"].append((p.x, p.y, p.z, o.x, o.y, o.z, o.w))
-            else:
-                rob["pos_cmd"].append((p.x, p.y, p.z))
-        elif topic == T.TOPIC_SPINDLE:
-            spin["t_ns"].append(T.stamp_ns(msg.timestamp))
-            spin["n_cmd"].append(msg.n_cmd)
-            spin["n_meas"].append(msg.n_meas)
-            spin["fault"].append(msg.fault)
-        elif topic == T.TOPIC_TRUTH:
-            for k in ("dT", "layer", "hardness", "depth_mm", "cutting"):
-                truth[k].append(getattr(msg, k))
-            truth["t_ns"].append(T.stamp_ns(msg.timestamp))
-        elif topic == T.TOPIC_TRUTH_IR:
-            tir["t_ns"].append(T.stamp_ns(msg.timestamp))
-            tir["exposure_t_ns"].append(T.stamp_ns(msg.exposure))
-            tir["occluded"].append(msg.occluded)
-        elif topic == T.TOPIC_EVENTS:
-            events["t_ns"].append(T.stamp_ns(msg.timestamp))
-            events["kind"].append(msg.name)
-            events["level"].append({1: "debug", 2: "info", 3: "warning", 4: "error", 5: "fatal"}.get(msg.level, "info"))
-            events["detail"].append(msg.message)
-
-    tables: dict[str, pa.Table] = {}
-    tables["force"] = _force_table(force_blocks, daq_t_first_ns)
-    tables["audio"] = _audio_table(audio_blocks, force_blocks, daq_t_first_ns, audio_scale)
-    tables["ir"] = pa.Table.from_arrays(
-        [pa.array([r[i] for r in ir_rows], type=f.type) for i, f in enumerate(S.IR)], schema=S.IR)
-    tables["robot"] = _robot_table(rob)
-    tables["spindle"] = pa.Table.from_pydict({k: spin[k] for k in S.SPINDLE.names}, schema=S.SPINDLE)
-    tables["events"] = pa.Table.from_pydict({k: events[k] for k in S.EVENTS.names}, schema=S.EVENTS)
-    if truth["t_ns"]:
-        tables["truth"] = pa.Table.from_pydict({k: truth[k] for k in S.TRUTH.names}, schema=S.TRUTH)
-    if tir["t_ns"]:
-        tables["truth_ir"] = pa.Table.from_pydict({k: tir[k] for k in S.TRUTH_IR.names}, schema=S.TRUTH_IR)
+        handler = got.handlers.get(topic)
+        if handler is not None:
+            handler(msg)
+    tables = got.tables(daq_t_first_ns, audio_scale)
     counts = {k: v.num_rows for k, v in tables.items()}
     return Derived(tables=tables, last_t_ns=last_t, truncated=truncated, messages=n_msgs, counts=counts)
 

@@ -177,7 +177,11 @@ def _check_values(path: Path, text: str, s: dict[str, dict[str, Any]]) -> None:
     for fam in FAMILIES:
         if s[fam]["backend"] not in BACKENDS[fam]:
             raise bad(f"{fam}.backend", f"unknown backend {s[fam]['backend']!r} (known: {', '.join(BACKENDS[fam])})")
-    daq = s["daq"]
+    _check_daq(bad, s["daq"])
+    _check_others(bad, s)
+
+
+def _check_daq(bad, daq: dict[str, Any]) -> None:
     if not 0 < daq["fs_hz"] <= NI9220_MAX_FS_HZ:
         raise bad("daq.fs_hz", f"{daq['fs_hz']:g} Hz is outside (0, {NI9220_MAX_FS_HZ:g}] Hz of the NI-9220")
     for key, lo, hi in (("block_s", 0.005, 1.0), ("buffer_s", 0.5, 60.0), ("range_v", 0.1, 10.0),
@@ -208,6 +212,9 @@ def _check_values(path: Path, text: str, s: dict[str, dict[str, Any]]) -> None:
     missing = [c for c in FORCE_CHANNELS if c not in seen_names]
     if missing:
         raise bad("daq.channels", f"the force channels {', '.join(missing)} are missing")
+
+
+def _check_others(bad, s: dict[str, dict[str, Any]]) -> None:
     cam = s["camera"]
     if not 0 < cam["fps"] <= 120 or not 0 <= cam["latency_s"] < 1.0:
         raise bad("camera.fps" if not 0 < cam["fps"] <= 120 else "camera.latency_s", "out of range")

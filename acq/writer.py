@@ -193,64 +193,58 @@ class McapSessionWriter:
             self.error = exc
 
     def _handle(self, item) -> None:
-        kind = item[0]
-        if kind == "force":
-            _, t0, first, fs, chans, codes = item
-            msg = T.AnalogBlock(timestamp=T.stamp(t0), first_index=int(first), sample_rate=float(fs),
-                                channels=[c.name for c in chans], units=[c.unit for c in chans],
-                                scale=[c.scale for c in chans],
-                                data=np.ascontiguousarray(codes, dtype="<i2").tobytes())
-            self._write(T.TOPIC_FORCE, msg, t0)
-        elif kind == "audio":
-            _, t0, fs, codes = item
-            msg = RawAudio(timestamp=T.stamp(t0), data=np.ascontiguousarray(codes, dtype="<i2").tobytes(),
-                           format="pcm-s16", sample_rate=int(fs), number_of_channels=1)
-            self._write(T.TOPIC_AUDIO, msg, t0)
-        elif kind == "ir":
-            fr: ThermalFrame = item[1]
-            h, w = fr.raw.shape
-            msg = RawImage(timestamp=T.stamp(fr.t_ns), frame_id=f"thermal:{fr.frame_index}", width=w,
-                           height=h, encoding="mono16", step=2 * w,
-                           data=np.ascontiguousarray(fr.raw, dtype="<u2").tobytes())
-            self._write(T.TOPIC_IR, msg, fr.t_ns)
-        elif kind == "robot":
-            rb: RobotBlock = item[1]
-            for i in range(len(rb.t_ns)):
-                t = int(rb.t_ns[i])
-                ts = T.stamp(t)
-                self._write(T.TOPIC_JOINTS, JointStates(timestamp=ts, joints=[
-                    JointState(name=n, position=float(p)) for n, p in zip(JOINT_NAMES, rb.q[i])]), t)
-                self._write(T.TOPIC_JOINTS_CMD, JointStates(timestamp=ts, joints=[
-                    JointState(name=n, position=float(p)) for n, p in zip(JOINT_NAMES, rb.q_cmd[i])]), t)
-                x, y, z = (float(v) for v in rb.tcp_pos[i])
-                qx, qy, qz, qw = (float(v) for v in rb.tcp_quat[i])
-                self._write(T.TOPIC_TCP, PoseInFrame(timestamp=ts, frame_id="iiwa_link_0", pose=Pose(
+        handler = getattr(self, f"_on_{item[0]}", None)
+        if handler is None:  # pragma: no cover - programming error
+            raise ValueError(f"unknown writer item {item[0]!r}")
+        handler(*item[1:])
+
+    def _on_force(self, t0: int, first: int, fs: float, chans: list[AnalogChannel], codes: np.ndarray) -> None:
+        msg = T.AnalogBlock(timestamp=T.stamp(t0), first_index=int(first), sample_rate=float(fs),
+                            channels=[c.name for c in chans], units=[c.unit for c in chans],
+                            scale=[c.scale for c in chans], data=np.ascontiguousarray(codes, dtype="<i2").tobytes())
+        self._write(T.TOPIC_FORCE, msg, t0)
+
+    def _on_audio(self, t0: int, fs: float, codes: np.ndarray) -> None:
+        msg = RawAudio(timestamp=T.stamp(t0), data=np.ascontiguousarray(codes, dtype="<i2").tobytes(),
+                       format="pcm-s16", sample_rate=int(fs), number_of_channels=1)
+        self._write(T.TOPIC_AUDIO, msg, t0)
+
+    def _on_ir(self, fr: ThermalFrame) -> None:
+        h, w = fr.raw.shape
+        msg = RawImage(timestamp=T.stamp(fr.t_ns), frame_id=f"thermal:{fr.frame_index}", width=w, height=h,
+                       encoding="mono16", step=2 * w, data=np.ascontiguousarray(fr.raw, dtype="<u2").tobytes())
+        self._write(T.TOPIC_IR, msg, fr.t_ns)
+
+    def _on_robot(self, rb: RobotBlock) -> None:
+        for i in range(len(rb.t_ns)):
+            t = int(rb.t_ns[i])
+            ts = T.stamp(t)
+            for topic, q in ((T.TOPIC_JOINTS, rb.q[i]), (T.TOPIC_JOINTS_CMD, rb.q_cmd[i])):
+                self._write(topic, JointStates(timestamp=ts, joints=[
+                    JointState(name=n, position=float(p)) for n, p in zip(JOINT_NAMES, q)]), t)
+            qx, qy, qz, qw = (float(v) for v in rb.tcp_quat[i])
+            for topic, pos in ((T.TOPIC_TCP, rb.tcp_pos[i]), (T.TOPIC_TCP_CMD, rb.tcp_pos_cmd[i])):
+                x, y, z = (float(v) for v in pos)
+                self._write(topic, PoseInFrame(timestamp=ts, frame_id="iiwa_link_0", pose=Pose(
                     position=Vector3(x=x, y=y, z=z), orientation=Quaternion(x=qx, y=qy, z=qz, w=qw))), t)
-                cx, cy, cz = (float(v) for v in rb.tcp_pos_cmd[i])
-                self._write(T.TOPIC_TCP_CMD, PoseInFrame(timestamp=ts, frame_id="iiwa_link_0", pose=Pose(
-                    position=Vector3(x=cx, y=cy, z=cz), orientation=Quaternion(x=qx, y=qy, z=qz, w=qw))), t)
-        elif kind == "spindle":
-            sb: SpindleBlock = item[1]
-            for i in range(len(sb.t_ns)):
-                t = int(sb.t_ns[i])
-                self._write(T.TOPIC_SPINDLE, T.SpindleState(timestamp=T.stamp(t), n_cmd=float(sb.n_cmd[i]),
-                                                            n_meas=float(sb.n_meas[i]),
-                                                            fault=bool(sb.fault[i])), t)
-        elif kind == "truth":
-            tb: TruthBlock = item[1]
-            for i in range(len(tb.t_ns)):
-                t = int(tb.t_ns[i])
-                self._write(T.TOPIC_TRUTH, T.TwinTruth(timestamp=T.stamp(t), dT=float(tb.dT[i]),
-                                                       layer=tb.layer[i], hardness=float(tb.hardness[i]),
-                                                       depth_mm=float(tb.depth_mm[i]),
-                                                       cutting=bool(tb.cutting[i])), t)
-        elif kind == "frame_truth":
-            ft: FrameTruth = item[1]
-            self._write(T.TOPIC_TRUTH_IR, T.TwinFrameTruth(timestamp=T.stamp(ft.t_ns), exposure=T.stamp(ft.exposure_t_ns),
-                                                           occluded=bool(ft.occluded)), ft.t_ns)
-        elif kind == "event":
-            _, t, ev_kind, level, detail = item
-            self._write(T.TOPIC_EVENTS, Log(timestamp=T.stamp(t), level=LEVELS.get(level, Log.INFO),
-                                            name=ev_kind, message=detail, file="rl-macro"), t)
-        else:  # pragma: no cover - programming error
-            raise ValueError(f"unknown writer item {kind!r}")
+
+    def _on_spindle(self, sb: SpindleBlock) -> None:
+        for i in range(len(sb.t_ns)):
+            t = int(sb.t_ns[i])
+            self._write(T.TOPIC_SPINDLE, T.SpindleState(timestamp=T.stamp(t), n_cmd=float(sb.n_cmd[i]),
+                                                        n_meas=float(sb.n_meas[i]), fault=bool(sb.fault[i])), t)
+
+    def _on_truth(self, tb: TruthBlock) -> None:
+        for i in range(len(tb.t_ns)):
+            t = int(tb.t_ns[i])
+            self._write(T.TOPIC_TRUTH, T.TwinTruth(timestamp=T.stamp(t), dT=float(tb.dT[i]), layer=tb.layer[i],
+                                                   hardness=float(tb.hardness[i]), depth_mm=float(tb.depth_mm[i]),
+                                                   cutting=bool(tb.cutting[i])), t)
+
+    def _on_frame_truth(self, ft: FrameTruth) -> None:
+        self._write(T.TOPIC_TRUTH_IR, T.TwinFrameTruth(timestamp=T.stamp(ft.t_ns), exposure=T.stamp(ft.exposure_t_ns),
+                                                       occluded=bool(ft.occluded)), ft.t_ns)
+
+    def _on_event(self, t: int, ev_kind: str, level: str, detail: str) -> None:
+        self._write(T.TOPIC_EVENTS, Log(timestamp=T.stamp(t), level=LEVELS.get(level, Log.INFO), name=ev_kind,
+                                        message=detail, file="rl-macro"), t)
