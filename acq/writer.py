@@ -60,6 +60,7 @@ class McapSessionWriter:
         self.messages = 0
         self._last_flush_ns: int | None = None
         self._last_t_ns = 0
+        self._finished = False
 
     # lifecycle ---------------------------------------------------------------------------------
     def start(self) -> "McapSessionWriter":
@@ -87,7 +88,13 @@ class McapSessionWriter:
                 self._process(item)
 
     def finish(self) -> None:
-        """Drain, write the summary and close. Raises ``WriterError`` if writing failed."""
+        """Drain, write the summary and close. Raises ``WriterError`` if writing failed. A second call
+        does nothing (but raise the same error)."""
+        if self._finished:
+            if self.error is not None:
+                raise WriterError(f"writing {self.path} failed: {self.error}") from self.error
+            return
+        self._finished = True
         if self._thread is not None:
             self._queue.put(None)
             self._thread.join()

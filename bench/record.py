@@ -180,27 +180,28 @@ def bench_full_rate(seconds: float) -> None:
 
 
 def bench_acquisition_cpu(seconds: float) -> None:
-    """CPU share of the live loop and writer only (no Parquet derivation)."""
-    from acq.recorder import _drain
-    from acq.writer import McapSessionWriter
+    """CPU share of the live loop and writer only: the session pipeline's routing, no Parquet derivation."""
+    from acq.session import SessionRun
+    from schemas import Manifest
 
     with tempfile.TemporaryDirectory() as tmp:
-        rig = FullRateRig()
-        clock = WallClock()
-        w = McapSessionWriter(Path(tmp) / "raw.mcap").start()
-        for d in rig.devices:
-            d.start(clock)
-        t0 = clock.now_ns()
-        ru0 = resource.getrusage(resource.RUSAGE_SELF)
-        t = t0
-        while t < t0 + seconds * 1e9:
-            t += 100_000_000
-            clock.sleep_until(t)
-            _drain(rig, w)
-        w.finish()
-        ru1 = resource.getrusage(resource.RUSAGE_SELF)
+        rig, clock = FullRateRig(), WallClock()
+        manifest = Manifest(session_id="cpu", specimen={"id": "rib-01", "kind": "rib"}, rig=rig.describe(),
+                            devices={d.family: d.describe() for d in rig.devices}, protocol={"name": "bench"},
+                            clock=clock.describe(), software={}, start_ns=clock.now_ns())
+        with SessionRun(Path(tmp) / "cpu", rig, clock, manifest) as session:
+            session.start_devices()
+            t0 = clock.now_ns()
+            ru0 = resource.getrusage(resource.RUSAGE_SELF)
+            t = t0
+            while t < t0 + seconds * 1e9:
+                t += 100_000_000
+                clock.sleep_until(t)
+                session.route(t)
+            session.writer.finish()  # the writer's backlog counts; the Parquet derivation after it does not
+            ru1 = resource.getrusage(resource.RUSAGE_SELF)
+            size = (Path(tmp) / "cpu" / "raw.mcap").stat().st_size
         cpu = (ru1.ru_utime + ru1.ru_stime) - (ru0.ru_utime + ru0.ru_stime)
-        size = (Path(tmp) / "raw.mcap").stat().st_size
         print("live acquisition loop + writer thread only")
         print(f"  CPU share of one core    {cpu / seconds:.3f}  (target < 0.5)")
         print(f"  sustained MCAP rate      {size / 1e6 / seconds:.2f} MB/s, drops {sum(d.counters.drops for d in rig.devices)}")
