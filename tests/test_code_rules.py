@@ -1,0 +1,55 @@
+"""Rules of the code base that a reviewer would otherwise check by hand, as tests that fail on a breach."""
+
+import ast
+import re
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGES = ("acq", "features", "labeling", "training", "runtime", "schemas")
+MAX_FUNCTION_LINES = 60
+LONG_FUNCTIONS_ALLOWED: dict[str, str] = {}  # "path:function" -> why it may be longer
+LIMIT_HOME = "schemas/rig.py"
+
+
+def _sources(packages=PACKAGES):
+    for pkg in packages:
+        yield from sorted((ROOT / pkg).rglob("*.py"))
+
+
+def limit_literals(text: str) -> list[int]:
+    """Lines (1-based) of ``text`` that write 27 or 30 beside an F_max / dT_max name (comments ignored)."""
+    name = re.compile(r"(?i)(f_max|dt_max)")
+    number = re.compile(r"(?<![\w.])(27|30)(\.0*)?(?![\w.])")
+    return [i for i, line in enumerate(text.splitlines(), 1)
+            if name.search(line.split("#", 1)[0]) and number.search(line.split("#", 1)[0])]
+
+
+def test_the_limit_rule_catches_a_literal_limit_and_nothing_else():
+    text = ('f_max, dT_max = float(cfg.get("f_max_n", 27.0)), 30.0\n'
+            'def penalty(f, dT_max_c: float = 30): ...\n'
+            'x = 127.05 + f_max  # 27 N in a comment\n'
+            'y = 27.0\n')
+    assert limit_literals(text) == [1, 2]
+
+
+def test_the_safety_limits_are_written_only_in_schemas_rig():
+    """27 N and 30 C appear as numbers beside an F_max / dT_max name only in ``schemas/rig.py``; every
+    other place imports them (or reads them from a rig file or bundle)."""
+    found = []
+    for path in _sources(PACKAGES + ("twin",)):
+        rel = path.relative_to(ROOT).as_posix()
+        if rel != LIMIT_HOME:
+            found += [f"{rel}:{i}" for i in limit_literals(path.read_text())]
+    assert not found, "safety limits written outside schemas.rig: " + ", ".join(found)
+
+
+def test_no_function_is_longer_than_sixty_lines():
+    long = []
+    for path in _sources(("acq", "runtime", "training")):
+        rel = path.relative_to(ROOT).as_posix()
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                n = node.end_lineno - node.lineno + 1
+                if n > MAX_FUNCTION_LINES and f"{rel}:{node.name}" not in LONG_FUNCTIONS_ALLOWED:
+                    long.append(f"{rel}:{node.lineno} {node.name}: {n} lines")
+    assert not long, "functions over 60 lines:\n" + "\n".join(long)
