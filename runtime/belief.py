@@ -17,9 +17,10 @@ from features import FeatureSpec, StreamingExtractor
 from schemas.rig import rig_limits_low_high
 
 
-@dataclass
+@dataclass(frozen=True, kw_only=True)
 class Decision:
-    """One decision tick: observation, belief and action (``valid`` False with ``fault`` when unusable)."""
+    """One decision tick, by keyword: observation (dT_hat [C], f_rms [N], s_ent), belief probabilities
+    ``p``, action (v_f mm/s, n rpm, a_p mm); ``valid`` False with ``fault`` when unusable."""
 
     t_ns: int
     dT_hat: float
@@ -113,22 +114,25 @@ class DecisionLoop:
         if self._last is None:
             return None
         f, s = self._last["f_rms"], self._last["s_ent"]
+
+        def fault(why: str, dT_hat: float = math.nan, p: tuple = (), a: tuple = (math.nan,) * 3) -> Decision:
+            return Decision(t_ns=t_ns, dT_hat=dT_hat, f_rms=f, s_ent=s, p=p, action=a, valid=False, fault=why)
+
         try:
             dT_hat = float(self.observer.predict_latest(self.history()))
         except ValueError as exc:
-            return Decision(t_ns, math.nan, f, s, (), (math.nan,) * 3, False, f"observer: {exc}")
+            return fault(f"observer: {exc}")
         if not math.isfinite(dT_hat):
-            return Decision(t_ns, dT_hat, f, s, (), (math.nan,) * 3, False, "observer output is not finite")
+            return fault("observer output is not finite", dT_hat)
         try:
             b = self.policy.belief(dT_hat, f, s)
         except ValueError as exc:
-            return Decision(t_ns, dT_hat, f, s, (), (math.nan,) * 3, False, f"belief: {exc}")
+            return fault(f"belief: {exc}", dT_hat)
         p = tuple(float(x) for x in b[3:])
         a = self.constant_action if self.constant else tuple(float(x) for x in self.policy.act(b))
         arr = np.asarray(a)
         if not np.all(np.isfinite(arr)):
-            return Decision(t_ns, dT_hat, f, s, p, a, False, "policy output is not finite")
+            return fault("policy output is not finite", dT_hat, p, a)
         if np.any(arr < self.lo) or np.any(arr > self.hi):
-            return Decision(t_ns, dT_hat, f, s, p, a, False, f"policy action {tuple(round(x, 3) for x in a)} "
-                                                             "is out of range")
-        return Decision(t_ns, dT_hat, f, s, p, a, dT_bound=self.dT_bound)
+            return fault(f"policy action {tuple(round(x, 3) for x in a)} is out of range", dT_hat, p, a)
+        return Decision(t_ns=t_ns, dT_hat=dT_hat, f_rms=f, s_ent=s, p=p, action=a, dT_bound=self.dT_bound)
