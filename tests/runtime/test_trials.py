@@ -43,6 +43,19 @@ def test_trial_is_a_session_with_summary(constant_trial, bundles):
     assert {"action", "belief", "start", "stop"} <= set(ev["kind"].to_list())
     rows, _ = session_rows(folder, bundles.spec)
     assert rows.height > 100
+    assert s["session_status"] == "complete" and s["fault"] is None
+
+
+def test_a_completed_trial_walks_the_phases_in_order(constant_trial):
+    """approach -> cut -> retract (path finished) -> done, each change a ``phase`` event; holds toggle
+    only inside approach and cut."""
+    cfg, s = constant_trial
+    ev = pl.read_parquet(Path(cfg.out) / s["session"] / "events.parquet").filter(pl.col("kind") == "phase")
+    changes = [json.loads(d) for d in ev["detail"]]
+    moves = [(c["to"], c["why"]) for c in changes if "hold" not in c]
+    assert moves == [("approach", "start"), ("cut", "first cut waypoint"), ("retract", "path finished"),
+                     ("done", "retracted")], moves
+    assert all(c["to"] in ("approach", "cut") for c in changes if "hold" in c)
 
 
 def test_servo_tracks_commanded_feed_on_twin(constant_trial, bundles):
@@ -135,7 +148,11 @@ def test_fault_injection_ends_safe(kind, cause, bundles_dir, bundles, tmp_path):
     causes = [(i["cause"], i["action"]) for i in s["interventions"]]
     assert (cause, "retract") in causes
     assert s["duration_s"] < 6.0  # stopped soon after the fault at 3 s
+    assert s["session_status"] == "incomplete" and s["fault"].startswith(f"retract on {cause}: "), s["fault"]
     folder = Path(cfg.out) / s["session"]
+    from acq.inspect import check_session
+
+    assert check_session(folder).ok, check_session(folder).faults
     ev = pl.read_parquet(folder / "events.parquet").filter(pl.col("kind") == "safety")
     assert any(json.loads(d)["cause"] == cause for d in ev["detail"])
     sp = pl.read_parquet(folder / "spindle.parquet")
