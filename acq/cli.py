@@ -11,13 +11,10 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from schemas.cli import LazyProgress, register_error, suite_group, usage_errors
+from schemas.cli import LazyProgress, suite_group, usage_errors
 from schemas.errors import DataError, UsageError
 
-from . import recorder
 from .recorder import RecordConfig, ScheduleStep, record
-
-register_error(recorder.UsageError, 2)  # until acq.recorder.UsageError is a schemas.errors.UsageError
 
 err = Console(stderr=True, soft_wrap=True)
 out = Console()

@@ -12,15 +12,10 @@ from pathlib import Path
 
 import click
 
-from schemas.cli import error_message, register_error, suite_group, usage_errors
+from schemas.cli import error_message, suite_group, usage_errors
 from schemas.errors import DataError, UsageError
 
 from .config import ServoConfig, TrialConfig
-
-# until runtime.trial's errors are schemas.errors subclasses (then these are no-ops); by name, so that
-# `runtime --help` does not import the trial machinery
-register_error("runtime.trial:RuntimeUsageError", 2)
-register_error("runtime.trial:RuntimeDataError", 1)
 
 
 @suite_group()

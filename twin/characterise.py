@@ -26,8 +26,8 @@ def _burst_ms(geo: RibGeometry, spec: Specimen, layer: int) -> float:
     return float(np.mean(b**2)) if b.size else 0.0
 
 
-def characterise(spec: Specimen | str = "rib-01", rig: TwinRig | None = None, *, f_max_n: float = 27.0,
-                 dT_max_k: float = 30.0) -> list[dict]:
+def characterise(spec: Specimen | str = "rib-01", rig: TwinRig | None = None, *, f_max_n: float | None = None,
+                 dT_max_k: float | None = None) -> list[dict]:
     """Steady F_rms [N] and dT [K] over the grid, for cortical and cancellous bone.
 
     Parameters
@@ -36,17 +36,18 @@ def characterise(spec: Specimen | str = "rib-01", rig: TwinRig | None = None, *,
         A rib specimen or its id (default the preset ``rib-01``).
     rig : TwinRig or None
         Rig (grid, cutter, irrigation); default the paper rig.
-    f_max_n, dT_max_k : float
-        Force and temperature-rise limits the ``over_*`` flags compare with. The twin imports nothing of
-        the project, so callers pass the suite's limits (``schemas.rig.F_MAX_N``, ``DT_MAX_C``, as
-        ``acq.twin_report`` does); the defaults are the paper's values.
+    f_max_n, dT_max_k : float or None
+        Force [N] and temperature-rise [K] limits the ``over_force_*`` / ``over_temp_*`` flags compare
+        with; a row has a flag only for a limit given. The twin imports nothing of the project, so the
+        caller passes the suite's limits (``schemas.rig.F_MAX_N``, ``DT_MAX_C``, as ``acq.twin_report``
+        does).
 
     Returns
     -------
     list of dict
         One row per (v_f, n, a_p) with keys ``v_f, n, a_p`` and per tissue
-        ``f_rms_cortical, dT_cortical, f_rms_cancellous, dT_cancellous`` plus flags
-        ``over_force_*`` / ``over_temp_*`` (above ``f_max_n`` / ``dT_max_k``), 60 rows on the paper grid.
+        ``f_rms_cortical, dT_cortical, f_rms_cancellous, dT_cancellous`` plus, with the limits, flags
+        ``over_force_*`` / ``over_temp_*`` (above ``f_max_n`` / ``dT_max_k``); 60 rows on the paper grid.
     """
     if isinstance(spec, str):
         spec = specimen_from_id(spec)
@@ -69,7 +70,9 @@ def characterise(spec: Specimen | str = "rib-01", rig: TwinRig | None = None, *,
                     d_t = float(thermal.steady_rise_k(f["power"], v_f, layer, irr))
                     row[f"f_rms_{name}"] = f_rms
                     row[f"dT_{name}"] = d_t
-                    row[f"over_force_{name}"] = f_rms > f_max_n
-                    row[f"over_temp_{name}"] = d_t > dT_max_k
+                    if f_max_n is not None:
+                        row[f"over_force_{name}"] = f_rms > f_max_n
+                    if dT_max_k is not None:
+                        row[f"over_temp_{name}"] = d_t > dT_max_k
                 rows.append(row)
     return rows

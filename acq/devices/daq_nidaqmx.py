@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from schemas.align import quantise
 from schemas.rig import ADC_BITS
 
 from ..clock import Clock
@@ -40,7 +41,7 @@ def lsb_v(range_v: float) -> float:
 
 def volts_to_codes(volts: np.ndarray, range_v: float) -> np.ndarray:
     """Volts (n, ch) -> signed 16-bit ADC codes (n, ch) on the +-``range_v`` grid (clipped)."""
-    return np.clip(np.rint(np.asarray(volts) / lsb_v(range_v)), -32768, 32767).astype(np.int16)
+    return quantise(volts, lsb_v(range_v), ADC_BITS)
 
 
 def hightime_to_ns(t) -> int:
