@@ -15,8 +15,8 @@ import time
 os.environ.setdefault("GRPC_VERBOSITY", "NONE")
 
 from acq.clock import WallClock  # noqa: E402
-from acq.devices.daq_grpc_server import TwinDaqServer  # noqa: E402
 from acq.devices.daq_nidaqmx import NidaqmxDaq  # noqa: E402
+from acq.devices.twins.daq_server import TwinDaqServer  # noqa: E402
 
 PAPER_S_PER_S = 7 * 51_200
 

@@ -117,7 +117,7 @@ def main() -> None:
 
 
 def served(a) -> None:
-    from acq.devices.served_twin import ServedTwin
+    from acq.devices.twins.served import ServedTwin
     from runtime.registration import SpecimenRegistration
     from runtime.trial import closed_loop_rig
 

@@ -1,13 +1,12 @@
-"""Rules of the code base that a reviewer would otherwise check by hand, as tests that fail on a breach."""
+"""Rules of the code base that a reviewer would otherwise check by hand, as tests that fail on a breach.
 
-import ast
+The function-length rule is in ``tests/cli/test_function_length.py``."""
+
 import re
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("acq", "features", "labeling", "training", "runtime", "schemas")
-MAX_FUNCTION_LINES = 60
-LONG_FUNCTIONS_ALLOWED: dict[str, str] = {}  # "path:function" -> why it may be longer
 LIMIT_HOME = "schemas/rig.py"
 
 
@@ -41,15 +40,3 @@ def test_the_safety_limits_are_written_only_in_schemas_rig():
         if rel != LIMIT_HOME:
             found += [f"{rel}:{i}" for i in limit_literals(path.read_text())]
     assert not found, "safety limits written outside schemas.rig: " + ", ".join(found)
-
-
-def test_no_function_is_longer_than_sixty_lines():
-    long = []
-    for path in _sources(("acq", "runtime", "training")):
-        rel = path.relative_to(ROOT).as_posix()
-        for node in ast.walk(ast.parse(path.read_text())):
-            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
-                n = node.end_lineno - node.lineno + 1
-                if n > MAX_FUNCTION_LINES and f"{rel}:{node.name}" not in LONG_FUNCTIONS_ALLOWED:
-                    long.append(f"{rel}:{node.lineno} {node.name}: {n} lines")
-    assert not long, "functions over 60 lines:\n" + "\n".join(long)

@@ -205,7 +205,8 @@ class DdsRobot(RobotState):
             for msg in self._reader.take_iter(timeout=duration(milliseconds=20)):
                 if self._stop.is_set():
                     return
-                if len(msg.position) < 7:
+                # a publisher that leaves arrives as an InvalidSample (no data): the staleness check reports it
+                if len(getattr(msg, "position", ())) < 7:
                     continue
                 q = np.asarray(msg.position[:7], dtype=float)
                 t = self._now()

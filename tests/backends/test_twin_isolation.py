@@ -8,7 +8,7 @@ import pytest
 
 REAL_BACKENDS = ("acq.devices.spindle_ads", "acq.devices.robot_dds", "acq.devices.daq_nidaqmx",
                  "acq.devices.thermal_opencv")
-TWIN_MODULES = ("acq.devices.twins", "acq.devices.twin", "acq.devices.served_twin", "acq.devices.daq_grpc_server",
+TWIN_MODULES = ("acq.devices.twins", "acq.devices.twin",
                 "pyads.testserver")
 
 _PROBE = """

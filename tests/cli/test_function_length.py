@@ -1,19 +1,18 @@
-"""No function in the command-line layer and the device backends is longer than 60 lines."""
+"""No function in ``acq/``, ``runtime/``, ``training/`` and the command-line layer is longer than 60 lines."""
 
 from pathlib import Path
 
 from .long_functions import long_functions, python_files
 
 ROOT = Path(__file__).resolve().parents[2]
-CHECKED = ["acq/cli.py", "acq/cli_rig.py", "acq/twin_report.py", "acq/devices", "runtime/cli.py", "features/cli.py",
-           "training/cli.py", "macro_cli.py", "macro_demo.py", "schemas/cli.py"]
-NOT_OURS = {"acq/devices/base.py", "acq/devices/twin.py"}
+CHECKED = ["acq", "runtime", "training", "features/cli.py", "macro_cli.py", "macro_demo.py", "schemas/cli.py"]
+ALLOWED: dict[str, str] = {}  # "path" -> why a function there may be longer
 
 
 def test_no_function_is_longer_than_60_lines():
     files = [f for f in python_files([str(ROOT / p) for p in CHECKED])
-             if f.relative_to(ROOT).as_posix() not in NOT_OURS]
-    assert len(files) >= 15
+             if f.relative_to(ROOT).as_posix() not in ALLOWED]
+    assert len(files) >= 60
     assert [r for f in files for r in long_functions(f, 60)] == []
 
 

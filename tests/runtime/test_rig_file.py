@@ -96,7 +96,7 @@ def test_closed_loop_through_nidaqmx_ads_dds_and_opencv(bundles_dir, tmp_path):
     """One learned rib trial on the wall clock with every device behind its real protocol: the cut is
     completed, the session is valid and records the real backends, and max_dT comes from IR labels."""
     from acq.cli import main as acq_cli
-    from acq.devices.served_twin import ServedTwin
+    from acq.devices.twins.served import ServedTwin
     from runtime.cli import main
 
     obs, pol = bundles_dir
@@ -158,7 +158,7 @@ def test_a_daq_lost_mid_trial_retracts_and_leaves_a_valid_incomplete_session(bun
     """The DAQ server goes away 2 s into a wall-clock trial: the loop stops reading it, the stale-DAQ
     watchdog holds and then retracts, and the session is incomplete, with the loss in its notes, events
     and gap counter, and passes ``acq check``."""
-    from acq.devices.served_twin import ServedTwin
+    from acq.devices.twins.served import ServedTwin
     from acq.inspect import check_session
     from runtime.config import TrialConfig
     from runtime.trial import closed_loop_rig, run_trial
@@ -194,7 +194,7 @@ def test_runtime_run_exits_1_naming_the_trial_when_the_served_rig_dies_mid_cut(b
     from click.testing import CliRunner
 
     from acq.cli import main as acq_cli
-    from acq.devices.served_twin import ServedTwin
+    from acq.devices.twins.served import ServedTwin
     from runtime.cli import main
     from schemas import load_manifest
 
@@ -221,7 +221,7 @@ def test_a_skull_spiral_on_the_served_rig_never_stalls_the_servo(bundles, bundle
     with a retract. The watchdogs get 0.5 s here because the served twin and the loop share
     one process beside another test worker on two cores; the re-plan's own cost is bounded in
     ``test_planner.py``."""
-    from acq.devices.served_twin import ServedTwin
+    from acq.devices.twins.served import ServedTwin
     from runtime.config import SafetyConfig, TrialConfig
     from runtime.trial import closed_loop_rig, run_trial
 

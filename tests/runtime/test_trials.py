@@ -172,7 +172,8 @@ def test_cli_run_and_compare(bundles_dir, tmp_path):
               "--max-duration", "6"]
     for extra in ([], ["--constant"]):  # learned, then the constant baseline on the same seeds
         r = runner.invoke(main, common + extra)
-        assert r.exit_code == 0, r.output
+        # 6 s is short of the line: each trial stops at the limit, which is a failed trial (exit 1, named)
+        assert r.exit_code == 1 and r.stderr.count("retract on timeout: trial exceeded 6 s") == 2, r.output
     names = sorted(p.name for p in out.iterdir() if (p / "summary.json").exists())
     assert len(names) == 4 and sum("constant" in n for n in names) == 2
     r = runner.invoke(main, ["compare", str(out), "--json"])
@@ -284,14 +285,15 @@ def test_constant_from_learned_trials_holds_their_temporal_mean(bundles_dir, tmp
     assert r.exit_code == 1 and "no learned line trial of rib-02" in r.output  # nothing to take the mean of yet
     r = runner.invoke(main, common + ["--out", str(paper), "--constant-from", str(learned)])
     assert r.exit_code == 2 and "needs constant" in r.output
-    assert runner.invoke(main, common + ["--out", str(learned)]).exit_code == 0
+    r = runner.invoke(main, common + ["--out", str(learned)])
+    assert r.exit_code == 1 and r.stderr.count(": retract on timeout:") == 2, r.output  # stopped at the limit
     acts = []
     for f in sorted(learned.iterdir()):
         ev = pl.read_parquet(f / "events.parquet").filter(pl.col("kind") == "action")
         acts += [(d["v_f"], d["n"], d["a_p"]) for d in map(json.loads, ev["detail"]) if d["source"] == "learned"]
     want = np.mean(acts, axis=0)
     r = runner.invoke(main, common + ["--out", str(paper), "--constant", "--constant-from", str(learned)])
-    assert r.exit_code == 0, r.output
+    assert r.exit_code == 1 and r.stderr.count(": retract on timeout:") == 2, r.output
     for f in sorted(paper.glob("*_constant_*")):
         s = json.loads((f / "summary.json").read_text())
         got = [s["constant_action"][k] for k in ("v_f", "n", "a_p")]

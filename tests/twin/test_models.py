@@ -2,6 +2,7 @@
 
 import numpy as np
 
+from schemas.rig import DT_MAX_C, F_MAX_N
 from twin import characterise, cutting, thermal
 from twin.geometry import CANCELLOUS, CORTICAL
 
@@ -38,7 +39,7 @@ def test_same_input_different_history_gives_different_dt():
 
 
 def test_grid_spans_thresholds_from_both_sides():
-    rows = characterise("rib-01")
+    rows = characterise("rib-01", f_max_n=F_MAX_N, dT_max_k=DT_MAX_C)
     assert len(rows) == 60
     f = np.array([[r["f_rms_cortical"], r["f_rms_cancellous"]] for r in rows])
     dt = np.array([[r["dT_cortical"], r["dT_cancellous"]] for r in rows])
@@ -48,7 +49,8 @@ def test_grid_spans_thresholds_from_both_sides():
     assert f[:, 0].min() < 27 < f[:, 0].max() and dt[:, 0].min() < 30 < dt[:, 0].max()
     # cortical harder and hotter than cancellous at every setting
     assert np.all(f[:, 0] > 1.8 * f[:, 1]) and np.all(dt[:, 0] > 1.8 * dt[:, 1])
-    assert rows[0]["over_force_cortical"] == (rows[0]["f_rms_cortical"] > 27.0)
+    assert rows[0]["over_force_cortical"] == (rows[0]["f_rms_cortical"] > F_MAX_N)
+    assert "over_force_cortical" not in characterise("rib-01")[0]  # no limit given, no flag
 
 
 def test_steady_rise_is_history_free_and_layer_dependent():

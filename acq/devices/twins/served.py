@@ -249,7 +249,8 @@ stale_s = 0.2
         while not self._stop.is_set() and time.monotonic() < t_end:
             with self.lock:
                 for msg in self.cmd_reader.take(N=64):
-                    if len(msg.joint_position) == 7:
+                    # a writer that leaves (the client closed) arrives as an InvalidSample with no data
+                    if len(getattr(msg, "joint_position", ())) == 7:
                         self.rig.robot.command_joints(np.asarray(msg.joint_position, dtype=float))
                         self.commands += 1
                 self.rig.spindle.set_speed(max(0.0, self.plc.command_rpm))
