@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from schemas.rig import AUDIO_CHANNEL, FORCE_CHANNELS, FORCE_UNITS, RIG_LIMITS
+from schemas.rig import AUDIO_CHANNEL, DT_MAX_C, F_MAX_N, FORCE_CHANNELS, FORCE_UNITS, RIG_LIMITS
 
 NI9220_MAX_FS_HZ = 100_000.0
 """NI-9220: simultaneous sampling up to 100 kS/s per channel."""
@@ -62,7 +62,7 @@ _SCHEMA: dict[str, dict[str, tuple[tuple[type, ...], bool, Any]]] = {
               "command_type": ((str,), False, "lbr_joint_position"), "rate_hz": (_NUM, False, 100.0),
               "stale_s": (_NUM, False, 0.1), "model": ((str,), False, "KUKA LBR iiwa 14 R820"),
               "connect_timeout_s": (_NUM, False, 3.0)},
-    "limits": {"f_max_n": (_NUM, False, 27.0), "dT_max_c": (_NUM, False, 30.0), "v_f_mm_s": ((list,), False, None),
+    "limits": {"f_max_n": (_NUM, False, F_MAX_N), "dT_max_c": (_NUM, False, DT_MAX_C), "v_f_mm_s": ((list,), False, None),
                "n_rpm": ((list,), False, None), "a_p_mm": ((list,), False, None)},
 }
 _TABLES = {"": None, "twin": None, "daq": None, "camera": None, "spindle": None, "robot": None, "limits": None}
@@ -177,7 +177,11 @@ def _check_values(path: Path, text: str, s: dict[str, dict[str, Any]]) -> None:
     for fam in FAMILIES:
         if s[fam]["backend"] not in BACKENDS[fam]:
             raise bad(f"{fam}.backend", f"unknown backend {s[fam]['backend']!r} (known: {', '.join(BACKENDS[fam])})")
-    daq = s["daq"]
+    _check_daq(bad, s["daq"])
+    _check_others(bad, s)
+
+
+def _check_daq(bad, daq: dict[str, Any]) -> None:
     if not 0 < daq["fs_hz"] <= NI9220_MAX_FS_HZ:
         raise bad("daq.fs_hz", f"{daq['fs_hz']:g} Hz is outside (0, {NI9220_MAX_FS_HZ:g}] Hz of the NI-9220")
     for key, lo, hi in (("block_s", 0.005, 1.0), ("buffer_s", 0.5, 60.0), ("range_v", 0.1, 10.0),
@@ -208,6 +212,9 @@ def _check_values(path: Path, text: str, s: dict[str, dict[str, Any]]) -> None:
     missing = [c for c in FORCE_CHANNELS if c not in seen_names]
     if missing:
         raise bad("daq.channels", f"the force channels {', '.join(missing)} are missing")
+
+
+def _check_others(bad, s: dict[str, dict[str, Any]]) -> None:
     cam = s["camera"]
     if not 0 < cam["fps"] <= 120 or not 0 <= cam["latency_s"] < 1.0:
         raise bad("camera.fps" if not 0 < cam["fps"] <= 120 else "camera.latency_s", "out of range")

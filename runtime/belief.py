@@ -14,11 +14,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from features import FeatureSpec, StreamingExtractor
+from schemas.rig import rig_limits_low_high
 
 
-@dataclass
+@dataclass(frozen=True, kw_only=True)
 class Decision:
-    """One decision tick: observation, belief and action (``valid`` False with ``fault`` when unusable)."""
+    """One decision tick, by keyword: observation (dT_hat [C], f_rms [N], s_ent), belief probabilities
+    ``p``, action (v_f mm/s, n rpm, a_p mm); ``valid`` False with ``fault`` when unusable."""
 
     t_ns: int
     dT_hat: float
@@ -46,11 +48,12 @@ class DecisionLoop:
     constant_action : (3,) or None
         With ``constant``, this action instead of the bundle's (e.g. a learned trial's temporal mean).
     action_range : ((3,), (3,))
-        Lowest and highest acceptable action [v_f mm/s, n rpm, a_p mm]; outside -> fault.
+        Lowest and highest acceptable action [v_f mm/s, n rpm, a_p mm]; outside -> fault (default: the
+        rig's limits, ``schemas.rig.RIG_LIMITS``).
     """
 
     def __init__(self, spec: FeatureSpec, observer, policy, constant: bool = False,
-                 action_range=((0.2, 5000.0, 0.1), (8.0, 40000.0, 2.0)), constant_action=None) -> None:
+                 action_range=rig_limits_low_high(), constant_action=None) -> None:
         self.spec, self.observer, self.policy, self.constant = spec, observer, policy, constant
         self.constant_action = tuple(float(x) for x in (constant_action or policy.constant_action))
         self.extractor = StreamingExtractor(spec)
@@ -97,6 +100,11 @@ class DecisionLoop:
         self._last = {c: float(out[c][-1]) for c in ("f_rms", "s_ent")}
         return m
 
+    @property
+    def latest_f_rms(self) -> float | None:
+        """F_rms [N] of the newest completed window (None before the first)."""
+        return None if self._last is None else self._last["f_rms"]
+
     def history(self) -> np.ndarray:
         """Observer input rows (min(rows, H), n_inputs), oldest first."""
         return self._hist[: min(self._rows, self.h)]
@@ -106,22 +114,25 @@ class DecisionLoop:
         if self._last is None:
             return None
         f, s = self._last["f_rms"], self._last["s_ent"]
+
+        def fault(why: str, dT_hat: float = math.nan, p: tuple = (), a: tuple = (math.nan,) * 3) -> Decision:
+            return Decision(t_ns=t_ns, dT_hat=dT_hat, f_rms=f, s_ent=s, p=p, action=a, valid=False, fault=why)
+
         try:
             dT_hat = float(self.observer.predict_latest(self.history()))
         except ValueError as exc:
-            return Decision(t_ns, math.nan, f, s, (), (math.nan,) * 3, False, f"observer: {exc}")
+            return fault(f"observer: {exc}")
         if not math.isfinite(dT_hat):
-            return Decision(t_ns, dT_hat, f, s, (), (math.nan,) * 3, False, "observer output is not finite")
+            return fault("observer output is not finite", dT_hat)
         try:
             b = self.policy.belief(dT_hat, f, s)
         except ValueError as exc:
-            return Decision(t_ns, dT_hat, f, s, (), (math.nan,) * 3, False, f"belief: {exc}")
+            return fault(f"belief: {exc}", dT_hat)
         p = tuple(float(x) for x in b[3:])
         a = self.constant_action if self.constant else tuple(float(x) for x in self.policy.act(b))
         arr = np.asarray(a)
         if not np.all(np.isfinite(arr)):
-            return Decision(t_ns, dT_hat, f, s, p, a, False, "policy output is not finite")
+            return fault("policy output is not finite", dT_hat, p, a)
         if np.any(arr < self.lo) or np.any(arr > self.hi):
-            return Decision(t_ns, dT_hat, f, s, p, a, False, f"policy action {tuple(round(x, 3) for x in a)} "
-                                                             "is out of range")
-        return Decision(t_ns, dT_hat, f, s, p, a, dT_bound=self.dT_bound)
+            return fault(f"policy action {tuple(round(x, 3) for x in a)} is out of range", dT_hat, p, a)
+        return Decision(t_ns=t_ns, dT_hat=dT_hat, f_rms=f, s_ent=s, p=p, action=a, dT_bound=self.dT_bound)

@@ -43,6 +43,19 @@ def test_trial_is_a_session_with_summary(constant_trial, bundles):
     assert {"action", "belief", "start", "stop"} <= set(ev["kind"].to_list())
     rows, _ = session_rows(folder, bundles.spec)
     assert rows.height > 100
+    assert s["session_status"] == "complete" and s["fault"] is None
+
+
+def test_a_completed_trial_walks_the_phases_in_order(constant_trial):
+    """approach -> cut -> retract (path finished) -> done, each change a ``phase`` event; holds toggle
+    only inside approach and cut."""
+    cfg, s = constant_trial
+    ev = pl.read_parquet(Path(cfg.out) / s["session"] / "events.parquet").filter(pl.col("kind") == "phase")
+    changes = [json.loads(d) for d in ev["detail"]]
+    moves = [(c["to"], c["why"]) for c in changes if "hold" not in c]
+    assert moves == [("approach", "start"), ("cut", "first cut waypoint"), ("retract", "path finished"),
+                     ("done", "retracted")], moves
+    assert all(c["to"] in ("approach", "cut") for c in changes if "hold" in c)
 
 
 def test_servo_tracks_commanded_feed_on_twin(constant_trial, bundles):
@@ -135,7 +148,11 @@ def test_fault_injection_ends_safe(kind, cause, bundles_dir, bundles, tmp_path):
     causes = [(i["cause"], i["action"]) for i in s["interventions"]]
     assert (cause, "retract") in causes
     assert s["duration_s"] < 6.0  # stopped soon after the fault at 3 s
+    assert s["session_status"] == "incomplete" and s["fault"].startswith(f"retract on {cause}: "), s["fault"]
     folder = Path(cfg.out) / s["session"]
+    from acq.inspect import check_session
+
+    assert check_session(folder).ok, check_session(folder).faults
     ev = pl.read_parquet(folder / "events.parquet").filter(pl.col("kind") == "safety")
     assert any(json.loads(d)["cause"] == cause for d in ev["detail"])
     sp = pl.read_parquet(folder / "spindle.parquet")
@@ -155,7 +172,8 @@ def test_cli_run_and_compare(bundles_dir, tmp_path):
               "--max-duration", "6"]
     for extra in ([], ["--constant"]):  # learned, then the constant baseline on the same seeds
         r = runner.invoke(main, common + extra)
-        assert r.exit_code == 0, r.output
+        # 6 s is short of the line: each trial stops at the limit, which is a failed trial (exit 1, named)
+        assert r.exit_code == 1 and r.stderr.count("retract on timeout: trial exceeded 6 s") == 2, r.output
     names = sorted(p.name for p in out.iterdir() if (p / "summary.json").exists())
     assert len(names) == 4 and sum("constant" in n for n in names) == 2
     r = runner.invoke(main, ["compare", str(out), "--json"])
@@ -212,32 +230,32 @@ def test_thermal_bound_cools_a_cut_the_observer_underestimates(bundles_dir, bund
 def test_a_pitch_command_after_the_path_is_done_never_restarts_it(bundles_dir, bundles, tmp_path):
     from acq.clock import VirtualClock
     from acq.devices.twin import TwinRig
-    from acq.writer import McapSessionWriter
+    from acq.session import SessionRun
     from runtime.belief import DecisionLoop
     from runtime.kinematics import IiwaKinematics
     from runtime.loop import ClosedLoop
     from runtime.registration import SpecimenRegistration
+    from schemas import Manifest
 
     cfg = cfg_for(bundles_dir, tmp_path)
     rig, clock = TwinRig("rib-02", seed=0, protocol="closed_loop"), VirtualClock()
-    with McapSessionWriter(tmp_path / "raw.mcap") as writer:
-        for dev in rig.devices:
-            dev.connect()
-            dev.start(clock)
+    manifest = Manifest(session_id="pitch", specimen={"id": "rib-02", "kind": "rib"}, rig=rig.describe(),
+                        devices={d.family: d.describe() for d in rig.devices if d.family != "truth"},
+                        protocol={"name": "closed_loop_line"}, clock=clock.describe(), software={},
+                        start_ns=clock.now_ns())
+    with SessionRun(tmp_path / "pitch", rig, clock, manifest, threaded=False) as session:
+        session.start_devices()
         decision = DecisionLoop(bundles.spec, bundles.observer, bundles.policy, constant=True)
-        loop = ClosedLoop(cfg, rig, clock, writer, decision, IiwaKinematics(), bundles.policy.constant_action,
+        loop = ClosedLoop(cfg, session, decision, IiwaKinematics(), bundles.policy.constant_action,
                           "constant", SpecimenRegistration.from_twin(rig.plant))
         loop.start()
-        loop._replan(clock.now_ns(), loop.a_p + 0.3)  # before the cut: a new approach at the new depth
-        assert loop.a_p == pytest.approx(bundles.policy.constant_action[2] + 0.3)
+        loop._replan(clock.now_ns(), loop.cmd.a_p + 0.3)  # before the cut: a new approach at the new depth
+        assert loop.cmd.a_p == pytest.approx(bundles.policy.constant_action[2] + 0.3)
         s = loop.servo
         s.i_next = len(s.wp)  # the whole path is done, the final retract not yet begun
         done = s.wp
-        loop._replan(clock.now_ns(), loop.a_p - 0.3)
+        loop._replan(clock.now_ns(), loop.cmd.a_p - 0.3)
         assert loop.servo.wp is done and loop.servo.finished
-        for dev in rig.devices:
-            dev.stop()
-            dev.close()
 
 
 def test_decision_period_check_compares_whole_nanoseconds_and_suggests_a_rate_that_passes():
@@ -267,14 +285,15 @@ def test_constant_from_learned_trials_holds_their_temporal_mean(bundles_dir, tmp
     assert r.exit_code == 1 and "no learned line trial of rib-02" in r.output  # nothing to take the mean of yet
     r = runner.invoke(main, common + ["--out", str(paper), "--constant-from", str(learned)])
     assert r.exit_code == 2 and "needs constant" in r.output
-    assert runner.invoke(main, common + ["--out", str(learned)]).exit_code == 0
+    r = runner.invoke(main, common + ["--out", str(learned)])
+    assert r.exit_code == 1 and r.stderr.count(": retract on timeout:") == 2, r.output  # stopped at the limit
     acts = []
     for f in sorted(learned.iterdir()):
         ev = pl.read_parquet(f / "events.parquet").filter(pl.col("kind") == "action")
         acts += [(d["v_f"], d["n"], d["a_p"]) for d in map(json.loads, ev["detail"]) if d["source"] == "learned"]
     want = np.mean(acts, axis=0)
     r = runner.invoke(main, common + ["--out", str(paper), "--constant", "--constant-from", str(learned)])
-    assert r.exit_code == 0, r.output
+    assert r.exit_code == 1 and r.stderr.count(": retract on timeout:") == 2, r.output
     for f in sorted(paper.glob("*_constant_*")):
         s = json.loads((f / "summary.json").read_text())
         got = [s["constant_action"][k] for k in ("v_f", "n", "a_p")]

@@ -29,9 +29,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .daq_grpc_server import LSB_V, TwinDaqServer
-from .robot_dds import COMMAND_TYPES, JOINT_NAMES, Header, JointState, Time, _Node
-from .spindle_ads import TwinSpindlePlc, wait_listening
+from ..robot_dds import COMMAND_TYPES, JOINT_NAMES, Header, JointState, Time, _Node
+from .daq_server import TwinDaqServer, route_inputs
+from .spindle_plc import TwinSpindlePlc, wait_listening
 
 ADS_PORT = 48898
 
@@ -50,12 +50,7 @@ class _PlantDaqSource:
         self.offset = self.served.on_daq_start(t_origin_ns)
 
     def volts(self, first: int, n: int, ai: list[int]) -> np.ndarray:
-        part = self.served.daq_volts(first + self.offset, n)
-        out = np.empty((n, len(ai)))
-        for j, k in enumerate(ai):
-            out[:, j] = part[:, self._phys.index(k)] if k in self._phys else \
-                np.rint(self._rng.normal(0.0, 1.0, n)) * LSB_V
-        return out
+        return route_inputs(self.served.daq_volts(first + self.offset, n), self._phys, ai, self._rng)
 
 
 class _CoupledPlc(TwinSpindlePlc):
@@ -95,7 +90,7 @@ class ServedTwin:
 
     def __init__(self, specimen: str, frames_dir: str | Path, *, seed: int = 0, dds_domain: int = 0,
                  lifetime_s: float = 120.0, camera_buffer_frames: int = 5):
-        from .twin import TwinRig
+        from ..twin import TwinRig
 
         self.specimen, self.seed, self.dds_domain = specimen, int(seed), int(dds_domain)
         self.frames_dir = Path(frames_dir)
@@ -183,7 +178,7 @@ class ServedTwin:
                         for n, ph, u, v in zip(p.daq_channels, p.daq_physical_channels,
                                                p.daq_units, (*p.force_sens_v_per_unit, p.mic_sens_v_per_pa)))
         w2c = "[" + ", ".join("[" + ", ".join(repr(float(v)) for v in row) + "]" for row in p.ir_world_to_camera) + "]"
-        return f'''# The twin served behind the real protocols (acq.devices.served_twin.ServedTwin)
+        return f'''# The twin served behind the real protocols (acq.devices.twins.served.ServedTwin)
 name = "served-twin"
 description = "twin {self.specimen} behind NI gRPC, ADS, DDS and an image sequence"
 
@@ -254,7 +249,8 @@ stale_s = 0.2
         while not self._stop.is_set() and time.monotonic() < t_end:
             with self.lock:
                 for msg in self.cmd_reader.take(N=64):
-                    if len(msg.joint_position) == 7:
+                    # a writer that leaves (the client closed) arrives as an InvalidSample with no data
+                    if len(getattr(msg, "joint_position", ())) == 7:
                         self.rig.robot.command_joints(np.asarray(msg.joint_position, dtype=float))
                         self.commands += 1
                 self.rig.spindle.set_speed(max(0.0, self.plc.command_rpm))

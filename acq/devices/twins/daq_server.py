@@ -1,4 +1,6 @@
-"""The twin's NI-9220 served behind the NI-DAQmx gRPC service (``nidaqmx_grpc.NiDAQmx``).
+"""The twin's NI-9220 served behind the NI-DAQmx gRPC service (``nidaqmx_grpc.NiDAQmx``): a test twin,
+imported by tests and ``acq twin-daq-server``, never by the ``nidaqmx`` backend.
+
 
 The server implements the subset of the NI gRPC Device Server that a continuous analog-input task
 needs, with the service stubs generated inside ``nidaqmx``: create task, add AI voltage channels,
@@ -29,12 +31,14 @@ from nidaqmx._stubs import nidaqmx_pb2 as pb
 from nidaqmx._stubs import nidaqmx_pb2_grpc as pb_grpc
 from nidaqmx.error_codes import DAQmxErrors
 
-from ..clock import WallClock
+from schemas.rig import ADC_LSB_V, ADC_RANGE_V
+
+from ...clock import WallClock
 
 DEVICE_NAME = "cDAQ1Mod1"
 N_AI = 16
-RANGE_V = 10.0
-LSB_V = 2 * RANGE_V / 2**16
+RANGE_V = ADC_RANGE_V
+LSB_V = ADC_LSB_V  # one code of the NI-9220's 16-bit +-10 V converter
 MAX_FS_HZ = 100_000.0
 DRIVER_VERSION = (23, 8, 0)
 
@@ -95,11 +99,16 @@ class TwinPlantSource:
         lo = first - self._buf_first
         part = self._buf[lo:lo + n]
         self._buf, self._buf_first = self._buf[lo:], first
-        out = np.empty((n, len(ai)))
-        for j, k in enumerate(ai):
-            out[:, j] = part[:, self._phys.index(k)] if k in self._phys else \
-                np.rint(self._rng.normal(0.0, 1.0, n)) * LSB_V
-        return out
+        return route_inputs(part, self._phys, ai, self._rng)
+
+
+def route_inputs(part: np.ndarray, phys: list[int], ai: list[int], rng: np.random.Generator) -> np.ndarray:
+    """The columns of ``part`` (the plant's channels on inputs ``phys``) that a task reads on inputs ``ai``;
+    an input no plant channel is wired to carries about one code of noise."""
+    out = np.empty((len(part), len(ai)))
+    for j, k in enumerate(ai):
+        out[:, j] = part[:, phys.index(k)] if k in phys else np.rint(rng.normal(0.0, 1.0, len(part))) * LSB_V
+    return out
 
 
 @dataclass
