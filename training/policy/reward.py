@@ -4,10 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from schemas.rig import DT_MAX_C, F_MAX_N
-
-CUTTER_RADIUS_MM = 2.0
-"""Radius R of the rig's 4 mm ball-end cutter [mm] (``schemas.rig`` names the cutter but not its radius)."""
+from schemas.rig import CUTTER_RADIUS_MM, DT_MAX_C, F_MAX_N
 
 
 def contact_angle(a_p_mm, cutter_radius_mm: float = CUTTER_RADIUS_MM):

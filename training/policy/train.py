@@ -11,7 +11,7 @@ import numpy as np
 import polars as pl
 import torch
 
-from schemas.rig import ACTION_RANGES, DT_MAX_C, F_MAX_N
+from schemas.rig import ACTION_RANGES, CUTTER_RADIUS_MM, DT_MAX_C, F_MAX_N
 from training import report
 from training.bundle import check_target, write_bundle
 from training.dataset import Dataset, load_dataset
@@ -21,7 +21,7 @@ from training.policy.classifier import RegimeClassifier, fit_classifier
 from training.policy.infer import ACTION_LAYOUT, Policy, to_normalised, to_physical
 from training.policy.iql import DualHeadIQL, IQLTrainer
 from training.policy.kmeans import kmeans
-from training.policy.reward import CUTTER_RADIUS_MM, reward
+from training.policy.reward import reward
 from training.scoped import seeded_torch, torch_threads
 
 
@@ -31,7 +31,7 @@ class PolicyConfig:
 
     Rewards (eqs. 8-9) use ``w_eff``, ``w_safe``, ``f_max_n`` [N], ``dT_max_c`` [C] and
     ``cutter_radius_mm`` [mm] (defaults: ``schemas.rig.F_MAX_N``, ``DT_MAX_C``,
-    ``training.policy.reward.CUTTER_RADIUS_MM``); the IQL sees ``reward_scale * r``. Actions are normalised
+    ``CUTTER_RADIUS_MM``); the IQL sees ``reward_scale * r``. Actions are normalised
     to [-1, 1] between ``action_low`` and ``action_high`` ([v_f mm/s, n rpm, a_p mm]; default
     ``schemas.rig.ACTION_RANGES``, the paper's grid).
     ``beta`` is the temperature in w = clip(exp(A / beta), 0, w_max); ``margin`` is m of eq. 12 in
