@@ -125,14 +125,16 @@ def test_iql_step_gradients_and_losses_equal_autograd(depth_order):
         assert torch.allclose(p, want, atol=1e-12)
 
 
-def test_flat_adam_matches_per_parameter_torch_adam():
+@pytest.mark.parametrize("lrs", [(1e-2, 3e-3), (1e-2, 1e-2)])
+def test_flat_adam_matches_per_parameter_torch_adam(lrs):
     torch.manual_seed(0)
     nets = [nn.Linear(6, 4), nn.Linear(4, 2)]
     refs = copy.deepcopy(nets)
     flats = [flatten_parameters(list(n.parameters())) for n in nets]
-    opt = flat_adam([(flats[0][0], 1e-2), (flats[1][0], 3e-3)])
-    ref_opt = torch.optim.Adam([{"params": refs[0].parameters(), "lr": 1e-2},
-                                {"params": refs[1].parameters(), "lr": 3e-3}], foreach=False)
+    opt = flat_adam([(flats[0][0], lrs[0]), (flats[1][0], lrs[1])])
+    assert len(opt.param_groups) == len(set(lrs))  # one fused call per learning rate
+    ref_opt = torch.optim.Adam([{"params": refs[0].parameters(), "lr": lrs[0]},
+                                {"params": refs[1].parameters(), "lr": lrs[1]}], foreach=False)
     start = [p.detach().clone() for n in nets for p in n.parameters()]
     x = torch.randn(8, 6)
     for _ in range(5):

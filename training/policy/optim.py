@@ -1,4 +1,4 @@
-"""Flat parameter buffers and an Adam step over them (one fused kernel call per buffer).
+"""Flat parameter buffers and an Adam step over them (one fused kernel call per learning rate).
 
 A network's parameters are moved into views of one contiguous tensor, and their gradients into
 views of a second one, so that the optimiser, the gradient reset and the Polyak average each touch
@@ -47,14 +47,17 @@ def flat_adam(groups: list[tuple[torch.Tensor, float]], *, betas: tuple[float, f
     Returns
     -------
     torch.optim.Adam
-        With ``fused=True``: one fused kernel call per buffer and ``step()``.
+        With ``fused=True``; buffers that share a learning rate share a parameter group, so ``step()``
+        makes one fused kernel call per learning rate (the update of each buffer is the same either way).
     """
     if not groups:
         raise ValueError("no parameter groups")
+    by_lr: dict[float, list[torch.Tensor]] = {}
     for flat, lr in groups:
         if not lr > 0:
             raise ValueError(f"learning rate must be > 0, got {lr}")
         if flat.grad is None:
             raise ValueError("a flat buffer has no .grad; build it with flatten_parameters")
-    return torch.optim.Adam([{"params": [flat], "lr": lr} for flat, lr in groups], betas=betas, eps=eps,
+        by_lr.setdefault(float(lr), []).append(flat)
+    return torch.optim.Adam([{"params": flats, "lr": lr} for lr, flats in by_lr.items()], betas=betas, eps=eps,
                             fused=True)
