@@ -22,7 +22,7 @@ from training.policy.iql import (
     ordered_diversity_loss,
     ordered_diversity_loss_grad,
 )
-from training.policy.optim import flat_adam, flatten_parameters
+from training.policy.optim import FlatAdam, flatten_parameters
 
 torch.set_default_dtype(torch.float32)
 
@@ -131,8 +131,8 @@ def test_flat_adam_matches_per_parameter_torch_adam(lrs):
     nets = [nn.Linear(6, 4), nn.Linear(4, 2)]
     refs = copy.deepcopy(nets)
     flats = [flatten_parameters(list(n.parameters())) for n in nets]
-    opt = flat_adam([(flats[0][0], lrs[0]), (flats[1][0], lrs[1])])
-    assert len(opt.param_groups) == len(set(lrs))  # one fused call per learning rate
+    opt = FlatAdam([(flats[0][0], lrs[0]), (flats[1][0], lrs[1])])
+    assert len(opt.groups) == len(set(lrs))  # one fused call per learning rate
     ref_opt = torch.optim.Adam([{"params": refs[0].parameters(), "lr": lrs[0]},
                                 {"params": refs[1].parameters(), "lr": lrs[1]}], foreach=False)
     start = [p.detach().clone() for n in nets for p in n.parameters()]
@@ -150,7 +150,17 @@ def test_flat_adam_matches_per_parameter_torch_adam(lrs):
     for p, q, p0 in zip(got, [q for n in refs for q in n.parameters()], start):
         assert torch.allclose(p, q, atol=1e-6)
         assert (p - p0).abs().min() > 1e-3  # every parameter took five steps of about lr
+    # bit for bit the update of torch.optim.Adam(fused=True) on the same buffers
+    twins = [f.detach().clone() for f, _ in flats]
+    for twin, (_, grad) in zip(twins, flats):
+        twin.grad = grad
+    fused = torch.optim.Adam([{"params": [twins[0]], "lr": lrs[0]}, {"params": [twins[1]], "lr": lrs[1]}], fused=True)
+    mine = FlatAdam([(flats[0][0], lrs[0]), (flats[1][0], lrs[1])])
+    for _ in range(3):
+        mine.step()
+        fused.step()
+    assert all(torch.equal(f, twin) for (f, _), twin in zip(flats, twins))
     with pytest.raises(ValueError, match="learning rate"):
-        flat_adam([(flats[0][0], 0.0)])
+        FlatAdam([(flats[0][0], 0.0)])
     with pytest.raises(ValueError, match="no .grad"):
-        flat_adam([(torch.zeros(3), 1e-3)])
+        FlatAdam([(torch.zeros(3), 1e-3)])

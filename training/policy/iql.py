@@ -17,9 +17,8 @@ from dataclasses import dataclass
 
 import torch
 from torch import nn
-from torch.nn import functional as F
 
-from training.policy.optim import flat_adam, flatten_parameters
+from training.policy.optim import FlatAdam, flatten_parameters
 
 N_OBS = 3  # [dT_hat, F_rms, S_ent]
 
@@ -106,20 +105,21 @@ Layers = list[tuple[torch.Tensor, torch.Tensor]]
 
 
 def linear_layers(net: nn.Sequential) -> Layers:
-    """``(weight, bias)`` of each ``nn.Linear`` in ``net``, in order."""
-    return [(m.weight, m.bias) for m in net if isinstance(m, nn.Linear)]
+    """``(weight.T, bias)`` of each ``nn.Linear`` in ``net``, in order (the transposes are views)."""
+    return [(m.weight.t(), m.bias) for m in net if isinstance(m, nn.Linear)]
 
 
 def mlp_forward(layers: Layers, x: torch.Tensor) -> list[torch.Tensor]:
     """The ReLU MLP's forward pass: the input of every layer plus the output, ``[x, h_1, ..., out]``.
 
-    Each layer is ``h @ weight.T + bias`` with a ReLU (in place) after every layer but the last. The one
+    ``layers`` are ``(weight.T, bias)`` pairs (``linear_layers``); each layer is ``h @ weight.T + bias``
+    (``nn.Linear``'s arithmetic for a batch), with a ReLU (in place) after every layer but the last. The one
     definition of the pass: ``MLP.forward`` returns the last entry, the hand-differentiated update keeps
     all of them for ``MLPPass.backward``.
     """
     acts, h, last = [x], x, len(layers) - 1
-    for i, (weight, bias) in enumerate(layers):
-        h = F.linear(h, weight, bias)
+    for i, (weight_t, bias) in enumerate(layers):
+        h = torch.addmm(bias, h, weight_t)
         if i < last:
             h = h.relu_()
         acts.append(h)
@@ -175,7 +175,7 @@ def actor_forward(feed_speed_layers: Layers, depth_layers: Layers, b: torch.Tens
     Parameters
     ----------
     feed_speed_layers, depth_layers : Layers
-        The two heads' ``(weight, bias)`` (``linear_layers``).
+        The two heads' ``(weight.T, bias)`` (``linear_layers``).
     b : Tensor, shape (batch, 3 + K)
         Network inputs: standardised [dT_hat, F_rms, S_ent], then p.
     depth_extra : Tensor, shape (m, K), optional
@@ -238,13 +238,15 @@ class DualHeadIQL(nn.Module):
 class MLPPass:
     """The forward (``mlp_forward``) and backward passes of an ``MLP``, by hand.
 
-    Holds the layers' parameters and gradients, taken once: build it after the parameters have
-    reached their final storage (``flatten_parameters``).
+    Holds the layers' parameters, the weights' transposes and the gradients, taken once: build it
+    after the parameters have reached their final storage (``flatten_parameters``).
     """
 
     def __init__(self, net: nn.Sequential):
         self.layers = linear_layers(net)
-        self.grads = [(weight.grad, bias.grad) for weight, bias in self.layers]
+        linears = [m for m in net if isinstance(m, nn.Linear)]
+        self.weights = [m.weight for m in linears]
+        self.grads = [(m.weight.grad, m.bias.grad) for m in linears]
 
     @torch.no_grad()
     def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
@@ -267,7 +269,7 @@ class MLPPass:
             torch.mm(g.t(), acts[i], out=grad_w)
             torch.sum(g, 0, out=grad_b)
             if i:  # through the ReLU: its output acts[i] >= 0, so sign() is its derivative, 1 or 0
-                g = torch.mm(g, self.layers[i][0]).mul_(acts[i].sign())
+                g = torch.mm(g, self.weights[i]).mul_(acts[i].sign())
 
 
 class IQLTrainer:
@@ -291,7 +293,7 @@ class IQLTrainer:
                  for net in (model.value, model.critics, model.actor)]
         self._critic_flat = flats[1]
         self._target_flat = flatten_parameters(list(model.critic_targets.parameters()))[0]
-        self.opt = flat_adam(list(zip(flats, (lr_v, lr_q, lr_pi))))
+        self.opt = FlatAdam(list(zip(flats, (lr_v, lr_q, lr_pi))))
         self.value = MLPPass(model.value)
         self.critics = [MLPPass(q) for q in model.critics]
         self.targets = [MLPPass(q) for q in model.critic_targets]
