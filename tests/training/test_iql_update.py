@@ -132,7 +132,7 @@ def test_flat_adam_matches_per_parameter_torch_adam(lrs):
     refs = copy.deepcopy(nets)
     flats = [flatten_parameters(list(n.parameters())) for n in nets]
     opt = FlatAdam([(flats[0][0], lrs[0]), (flats[1][0], lrs[1])])
-    assert len(opt.groups) == len(set(lrs))  # one fused call per learning rate
+    assert len(opt.optimisers) == len(set(lrs))  # one fused call per learning rate
     ref_opt = torch.optim.Adam([{"params": refs[0].parameters(), "lr": lrs[0]},
                                 {"params": refs[1].parameters(), "lr": lrs[1]}], foreach=False)
     start = [p.detach().clone() for n in nets for p in n.parameters()]

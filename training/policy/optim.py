@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import torch
 from torch import nn
-from torch.optim.adam import adam
 
 
 def flatten_parameters(params: list[nn.Parameter]) -> tuple[torch.Tensor, torch.Tensor]:
@@ -36,9 +35,10 @@ def flatten_parameters(params: list[nn.Parameter]) -> tuple[torch.Tensor, torch.
 class FlatAdam:
     """Adam (Kingma & Ba 2015, bias-corrected, no weight decay) over flat buffers.
 
-    Each ``step()`` calls ``torch.optim.adam.adam``, the public functional form of ``torch.optim.Adam``,
-    with its fused CPU kernel: the same update as ``torch.optim.Adam(..., fused=True)`` without the
-    optimiser object's per-step bookkeeping (about 3 % of an IQL update on two cores).
+    Each learning rate gets one ``torch.optim.Adam(..., fused=True)`` over its buffers, so a step is
+    one fused CPU kernel call per learning rate. (The functional form ``torch.optim.adam.adam`` skips
+    the optimiser object's per-step bookkeeping and is about 3 % faster per IQL update on two cores,
+    but ``torch.optim`` does not export it; the public class is used.)
 
     Parameters
     ----------
@@ -63,13 +63,10 @@ class FlatAdam:
             by_lr.setdefault(float(lr), []).append(flat)
         self.beta1, self.beta2 = betas
         self.eps = eps
-        # per learning rate: the buffers, their gradients, first and second moments, step counts
-        self.groups = [(lr, flats, [f.grad for f in flats], [torch.zeros_like(f) for f in flats],
-                        [torch.zeros_like(f) for f in flats], [torch.zeros(()) for _ in flats])
-                       for lr, flats in by_lr.items()]
+        self.optimisers = [torch.optim.Adam(flats, lr=lr, betas=betas, eps=eps, fused=True)
+                           for lr, flats in by_lr.items()]
 
     def step(self) -> None:
         """One Adam update of every buffer from its ``.grad`` (the step counts advance by one)."""
-        for lr, flats, grads, exp_avgs, exp_avg_sqs, steps in self.groups:
-            adam(flats, grads, exp_avgs, exp_avg_sqs, [], steps, fused=True, amsgrad=False, beta1=self.beta1,
-                 beta2=self.beta2, lr=lr, weight_decay=0.0, eps=self.eps, maximize=False)
+        for opt in self.optimisers:
+            opt.step()
