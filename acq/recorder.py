@@ -149,7 +149,7 @@ def record(cfg: RecordConfig, progress: Callable[[Progress], None] | None = None
         stopped_early, error = _run_protocol(cfg, rig, session, duration, progress)
         outcome = session.finish(stopped_early=stopped_early)
     error = error or outcome.error
-    return RecordResult(folder, outcome.manifest, stopped_early or bool(outcome.lost), error, outcome.derived_counts)
+    return RecordResult(folder, outcome.manifest, stopped_early, error, outcome.derived_counts)
 
 
 def _manifest(cfg: RecordConfig, rig: Rig, session_id: str, duration: float, clock: Clock) -> Manifest:

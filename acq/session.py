@@ -52,16 +52,18 @@ class DeviceStartError(DataError):
 class DaqLayout:
     """Which DAQ channels are force (dynamometer) and which is the microphone, and every channel's scale."""
 
-    force_idx: tuple[int, ...]
+    force_idx: np.ndarray  # (n_force,) int column indices
     audio_idx: int | None
     scale: np.ndarray  # (n_channels,) code -> physical unit
+    force_channels: tuple  # the AnalogChannel of each force column
 
     @classmethod
     def of(cls, daq) -> "DaqLayout":
         names = [c.name for c in daq.channels]
         audio = names.index(AUDIO_CHANNEL) if AUDIO_CHANNEL in names else None
-        return cls(tuple(i for i, n in enumerate(names) if n != AUDIO_CHANNEL), audio,
-                   np.array([c.scale for c in daq.channels], dtype=float))
+        force = [i for i, n in enumerate(names) if n != AUDIO_CHANNEL]
+        return cls(np.array(force, dtype=np.intp), audio, np.array([c.scale for c in daq.channels], dtype=float),
+                   tuple(daq.channels[i] for i in force))
 
 
 @dataclass
@@ -231,8 +233,8 @@ class SessionRun:
     def _write_daq(self, blk: AnalogBlock) -> int:
         daq, lay, w = self.rig.daq, self.layout, self.writer
         t_first = daq.t_first_ns + round(blk.first_index * 1e9 / daq.fs_hz)
-        ok = w.add_force(t_first, blk.first_index, daq.fs_hz, [daq.channels[i] for i in lay.force_idx],
-                         blk.codes[:, list(lay.force_idx)], block=self.block)
+        ok = w.add_force(t_first, blk.first_index, daq.fs_hz, list(lay.force_channels), blk.codes[:, lay.force_idx],
+                         block=self.block)
         if ok and lay.audio_idx is not None:
             ok = w.add_audio(t_first, daq.fs_hz, blk.codes[:, lay.audio_idx], block=self.block)
         if not ok:

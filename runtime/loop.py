@@ -196,10 +196,10 @@ class ClosedLoop:
             if len(blk.codes) == 0:
                 continue
             sensed.last_daq_ns = t_first + round((len(blk.codes) - 1) * 1e9 / daq.fs_hz)
-            sensed.note_force_codes(t_first, blk.codes[:, list(lay.force_idx)])
+            sensed.note_force_codes(t_first, blk.codes[:, lay.force_idx])
             phys = blk.codes * lay.scale
             n_rpm = sensed.n_meas_rpm if sensed.n_meas_rpm > 0 else self.cmd.n
-            if self.decision.feed(phys[:, list(lay.force_idx)], phys[:, lay.audio_idx], n_rpm, self.cmd.v_f):
+            if self.decision.feed(phys[:, lay.force_idx], phys[:, lay.audio_idx], n_rpm, self.cmd.v_f):
                 sensed.f_rms_n = self.decision.latest_f_rms
                 self.rec.window_f_rms.append(sensed.f_rms_n)
         if got.frames:

@@ -14,12 +14,7 @@ import click
 from rich.console import Console
 from rich.progress import BarColumn, TextColumn
 
-from schemas.cli import LazyProgress, register_error, suite_group
-from training import errors
-
-# until training.errors' UsageError / DataError are schemas.errors subclasses (then these are no-ops)
-register_error(errors.UsageError, 2)
-register_error(errors.DataError, 1)
+from schemas.cli import LazyProgress, suite_group
 
 console = Console(stderr=True)
 
