@@ -27,6 +27,11 @@ def _progress(label: str, total: int, fmt):
         yield lambda ev: bar.update(completed=ev.get("epoch", ev.get("step")), info=fmt(ev))
 
 
+_DEVICE = click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto", show_default=True,
+                       help="Where the networks are fitted: auto picks CUDA when PyTorch sees a GPU. CPU runs are "
+                            "bit-reproducible; CUDA runs agree to a tolerance (docs/scale.md).")
+
+
 @suite_group()
 def main():
     """Train the RL-MACRO temperature observer and IQL policy from a features dataset.
@@ -49,8 +54,9 @@ def main():
 @click.option("--history", type=click.IntRange(min=1), default=40, show_default=True,
               help="History H in windows (40 x 50 ms = 2 s).")
 @click.option("--seed", type=int, default=0, show_default=True)
+@_DEVICE
 @click.option("--overwrite", is_flag=True, help="Replace an existing bundle.")
-def observer(dataset, out, holdout_specimen, modality, ablation, epochs, history, seed, overwrite):
+def observer(dataset, out, holdout_specimen, modality, ablation, epochs, history, seed, device, overwrite):
     """Fit the CNN-LSTM observer on DATASET and write a bundle with report.
 
     \b
@@ -67,7 +73,7 @@ def observer(dataset, out, holdout_specimen, modality, ablation, epochs, history
         target = out / mod if ablation else out
         cfg = ObserverConfig(dataset=str(dataset), out=str(target), modality=mod,
                              holdout_specimen=holdout_specimen, epochs=epochs, history=history,
-                             seed=seed, overwrite=overwrite)
+                             seed=seed, device=device, overwrite=overwrite)
         with _progress(f"observer ({mod}) epoch", epochs,
                        lambda e: f"train {e['train_loss']:.4f} val {e['val_loss']:.4f}") as upd:
             results[mod] = run(cfg, progress=upd)
@@ -102,9 +108,10 @@ def observer(dataset, out, holdout_specimen, modality, ablation, epochs, history
               help="ordered: a harder regime (higher mean F_rms) cuts at least the margin shallower than a softer "
                    "one; symmetric: eq. 12 as published, which only keeps the depths apart.")
 @click.option("--seed", type=int, default=0, show_default=True)
+@_DEVICE
 @click.option("--overwrite", is_flag=True, help="Replace an existing bundle.")
 def policy(dataset, observer_path, out, steps, clusters, gamma, beta, expectile, decision_period, w_safe,
-           diversity_margin, diversity_weight, diversity, seed, overwrite):
+           diversity_margin, diversity_weight, diversity, seed, device, overwrite):
     """Fit the classifier-guided dual-head IQL policy on DATASET and write a bundle with report.
 
     \b
@@ -116,7 +123,8 @@ def policy(dataset, observer_path, out, steps, clusters, gamma, beta, expectile,
     cfg = PolicyConfig(dataset=str(dataset), observer=str(observer_path), out=str(out), steps=steps,
                        clusters=clusters, gamma=gamma, beta=beta, expectile_tau=expectile,
                        decision_period_s=decision_period, w_safe=w_safe, margin=diversity_margin,
-                       lambda_ap=diversity_weight, diversity=diversity, seed=seed, overwrite=overwrite)
+                       lambda_ap=diversity_weight, diversity=diversity, seed=seed, device=device,
+                       overwrite=overwrite)
     with _progress("IQL update", steps,
                    lambda e: f"V {e['value_loss']:.4f} Q {e['critic_loss']:.4f} pi {e['actor_loss']:.4f}") as upd:
         m = run(cfg, progress=upd)

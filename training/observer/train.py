@@ -14,6 +14,7 @@ import torch
 from training import report
 from training.bundle import check_target, write_bundle
 from training.dataset import Dataset, history_windows, load_dataset, modality_columns, split_sessions
+from training.device import device_label, resolve_device
 from training.errors import DataError, UsageError
 from training.metrics import regression_metrics
 from training.observer.force_model import fit_force_model
@@ -29,7 +30,8 @@ class ObserverConfig:
 
     ``history`` is H in rows (40 rows = 2 s at the 50 ms hop). ``modality``: ``both``, ``force``
     or ``sound`` (the dataset manifest's ``observer_modalities``; see ``training.dataset.modality_columns``).
-    ``threads`` is PyTorch's thread count while training (None: whatever the process has).
+    ``threads`` is PyTorch's thread count while training (None: whatever the process has). ``device``:
+    ``auto``, ``cpu`` or ``cuda`` (``training.device``); only the network's fitting runs there.
     """
 
     dataset: str
@@ -52,6 +54,7 @@ class ObserverConfig:
     val_fraction: float = 0.15
     test_fraction: float = 0.15
     threads: int | None = None
+    device: str = "auto"
     overwrite: bool = False
     write_report: bool = True
     upper_alpha: float = 0.01
@@ -96,16 +99,21 @@ def _cut(ds: Dataset, sessions: list[str], cols: list[str], mean, std, t_mean, t
                   np.concatenate(sids), np.concatenate(ts))
 
 
+def _device_of(net) -> torch.device:
+    return next(net.parameters()).device
+
+
 def _masked_loss(net, split: _Split, batch: int) -> float:
     idx = np.flatnonzero(split.ok)
     if len(idx) == 0:
         return float("nan")
     total = 0.0
+    dev = _device_of(net)
     with torch.inference_mode():
         for i in range(0, len(idx), 4096):
             j = idx[i:i + 4096]
-            pred = net(torch.from_numpy(split.x[j]))[:, -1]
-            total += float(((pred - torch.from_numpy(split.y[j])) ** 2).sum())
+            pred = net(torch.from_numpy(split.x[j]).to(dev))[:, -1]
+            total += float(((pred - torch.from_numpy(split.y[j]).to(dev)) ** 2).sum())
     return total / len(idx)
 
 
@@ -197,10 +205,11 @@ def _train_epoch(net, opt, split: _Split, order: np.ndarray, batch_size: int) ->
     """One pass over ``order`` (label_ok rows of ``split``) in minibatches; returns the mean training MSE."""
     net.train()
     total = 0.0
+    dev = _device_of(net)
     for i in range(0, len(order), batch_size):
         j = np.sort(order[i:i + batch_size])
-        pred = net(torch.from_numpy(split.x[j]))[:, -1]
-        loss = torch.mean((pred - torch.from_numpy(split.y[j])) ** 2)
+        pred = net(torch.from_numpy(split.x[j]).to(dev))[:, -1]
+        loss = torch.mean((pred - torch.from_numpy(split.y[j]).to(dev)) ** 2)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(net.parameters(), 5.0)
@@ -243,16 +252,18 @@ def run(config: ObserverConfig, progress: Callable[[dict], None] | None = None) 
     """Train one observer, write its bundle (and report) to ``config.out``; return metrics.json.
 
     The work runs with ``config.threads`` PyTorch threads (None: the process's count), deterministic
-    algorithms and ``torch.manual_seed(config.seed)``; the process's thread count, determinism mode and
-    random generator are left as they were.
+    algorithms (on the CPU) and ``torch.manual_seed(config.seed)``; the process's thread count, determinism
+    mode and random generator are left as they were. The network is fitted on ``config.device`` and
+    brought back to the CPU before it is evaluated and written.
     """
+    device = _resolve(config.device)
     check_target(Path(config.out), config.overwrite)
     ds = load_dataset(config.dataset)
     cols = modality_columns(ds.observer_columns, config.modality, ds.manifest.get("observer_modalities"))
     if config.holdout_specimen is not None and config.holdout_specimen not in ds.specimens:
         raise UsageError(f"holdout specimen {config.holdout_specimen!r} is not in the dataset "
                          f"(specimens: {', '.join(ds.specimens)})")
-    with torch_threads(config.threads), seeded_torch(config.seed), deterministic_torch():
+    with torch_threads(config.threads), seeded_torch(config.seed), deterministic_torch(device == "cpu"):
         splits = _session_splits(ds, config)
         norm = fit_normalisation(ds, splits["train"], cols)
         args = (cols, np.asarray(norm["mean"]), np.asarray(norm["std"]), norm["target_mean"],
@@ -262,9 +273,17 @@ def run(config: ObserverConfig, progress: Callable[[dict], None] | None = None) 
         if not cut["train"].ok.any():
             raise DataError("no label_ok rows in the training sessions")
         cfg = dataclasses.asdict(config)
-        net = build_net(cfg, len(cols))
+        net = build_net(cfg, len(cols)).to(device)  # the weights are drawn on the CPU, then moved
         curves, best = _fit(net, cut["train"], cut["val"], config, progress)
-        return _write_observer(config, ds, cols, norm, net, splits, cut, curves, best)
+        return _write_observer(config, ds, cols, norm, net.to("cpu"), splits, cut, curves, best,
+                               device_label(device))
+
+
+def _resolve(name: str) -> str:
+    try:
+        return resolve_device(name)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
 
 
 def _predictions(obs: Observer, split: _Split | None):
@@ -276,7 +295,7 @@ def _predictions(obs: Observer, split: _Split | None):
 
 
 def _write_observer(config: ObserverConfig, ds: Dataset, cols: list[str], norm: dict, net, splits: dict,
-                    cut: dict, curves: dict, best: float) -> dict:
+                    cut: dict, curves: dict, best: float, device: str = "cpu") -> dict:
     """Fit the thermal bound, evaluate on test and holdout, write the bundle and report; returns metrics."""
     bound = fit_thermal_bound(_bound_runs(ds, splits["train"]), ds.hop_s)
     full_cfg = {**dataclasses.asdict(config), "kind": "observer", "feature_spec_hash": ds.feature_spec_hash,
@@ -292,7 +311,8 @@ def _write_observer(config: ObserverConfig, ds: Dataset, cols: list[str], norm: 
     metrics = {"test": m_test, "holdout": m_hold, "best_val_loss": best, "upper_bound": upper_metrics,
                "thermal_bound": {"train": {"r2": bound.r2, "mae": bound.mae_c, "margin_c": bound.margin_c},
                                  "holdout": bound_metrics(bound, _bound_runs(ds, holdout)) if holdout else None},
-               "epochs_run": len(curves["epoch"]), "curves": curves, "modality": config.modality}
+               "epochs_run": len(curves["epoch"]), "curves": curves, "modality": config.modality,
+               "device": device}
 
     def extra(folder: Path):
         if not config.write_report:

@@ -299,7 +299,7 @@ class IQLTrainer:
         self.targets = [MLPPass(q) for q in model.critic_targets]
         self.vn_head = MLPPass(model.actor.feed_speed_head)
         self.depth_head = MLPPass(model.actor.depth_head)
-        self._eye = torch.eye(model.actor.n_clusters)
+        self._eye = torch.eye(model.actor.n_clusters, device=self._critic_flat.device)
 
     @torch.no_grad()
     def step(self, b, a, r, b2, done) -> torch.Tensor:
@@ -321,7 +321,7 @@ class IQLTrainer:
         diff = q_t - v
         value_loss = expectile_loss(diff, self.tau)
         self.value.backward(v_acts, -expectile_loss_grad(diff, self.tau).unsqueeze(-1))
-        critic_loss = torch.zeros(())
+        critic_loss = torch.zeros((), device=b.device)
         for q_net in self.critics:
             q_acts = q_net.forward(ba)
             err = q_acts[-1].squeeze(-1) - y

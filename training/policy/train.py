@@ -15,6 +15,7 @@ from schemas.rig import ACTION_RANGES, CUTTER_RADIUS_MM, DT_MAX_C, F_MAX_N
 from training import report
 from training.bundle import check_target, write_bundle
 from training.dataset import Dataset, load_dataset
+from training.device import device_label, resolve_device
 from training.errors import DataError, UsageError
 from training.observer.infer import Observer, load_observer
 from training.policy.classifier import RegimeClassifier, fit_classifier
@@ -48,7 +49,9 @@ class PolicyConfig:
     action is paired with the state it was chosen in and with its own consequence, as in the closed
     loop, never with the window it produced.
 
-    ``threads`` is PyTorch's thread count while training (None: whatever the process has).
+    ``threads`` is PyTorch's thread count while training (None: whatever the process has). ``device``:
+    ``auto``, ``cpu`` or ``cuda`` (``training.device``); the IQL updates run there, the clustering and
+    the classifier on the CPU.
     """
 
     dataset: str
@@ -84,6 +87,7 @@ class PolicyConfig:
     kmeans_restarts: int = 4
     log_every: int = 100
     threads: int | None = None
+    device: str = "auto"
     overwrite: bool = False
     write_report: bool = True
 
@@ -231,19 +235,25 @@ def _transitions(ds: Dataset, obs: _Observations, states: _CuttingStates, config
 
 def _train_iql(model: DualHeadIQL, data: _Transitions, hardness_order: np.ndarray, config: PolicyConfig,
                progress: Callable[[dict], None] | None) -> dict:
-    """``config.steps`` IQL updates on minibatches drawn with ``config.seed``; returns the loss curves."""
+    """``config.steps`` IQL updates on minibatches drawn with ``config.seed``; returns the loss curves.
+
+    The updates run on the device of ``model``'s parameters; the minibatch indices are drawn on the CPU,
+    so every device sees the same minibatches.
+    """
+    dev = next(model.parameters()).device
+    b, a, r, nxt, done = (t.to(dev) for t in (data.b, data.a, data.r, data.nxt, data.done))
     trainer = IQLTrainer(model, gamma=config.gamma, tau=config.expectile_tau, beta=config.beta,
                          w_max=config.w_max, polyak=config.polyak, lr_v=config.lr_value,
                          lr_q=config.lr_critic, lr_pi=config.lr_actor, margin=config.margin,
                          lambda_ap=config.lambda_ap,
-                         depth_order=torch.as_tensor(hardness_order) if config.diversity == "ordered" else None)
+                         depth_order=torch.as_tensor(hardness_order, device=dev) if config.diversity == "ordered" else None)
     gen = torch.Generator().manual_seed(config.seed)
     curves = {"step": [], "value_loss": [], "critic_loss": [], "actor_loss": []}
-    acc = torch.zeros(3)
+    acc = torch.zeros(3, device=dev)
     for step in range(1, config.steps + 1):
-        i = torch.randint(len(data.b), (config.batch_size,), generator=gen)
-        j = data.nxt[i]
-        acc += trainer.step(data.b[i], data.a[i], data.r[i], data.b[j], data.done[i])
+        i = torch.randint(len(b), (config.batch_size,), generator=gen).to(dev)
+        j = nxt[i]
+        acc += trainer.step(b[i], a[i], r[i], b[j], done[i])
         if step % config.log_every == 0 or step == config.steps:
             vals = (acc / ((step - 1) % config.log_every + 1)).tolist()
             for key, v in zip(("value_loss", "critic_loss", "actor_loss"), vals):
@@ -263,6 +273,7 @@ def run(config: PolicyConfig, progress: Callable[[dict], None] | None = None) ->
     weights are drawn after ``torch.manual_seed(config.seed)``; the process's thread count and random
     generator are left as they were.
     """
+    device = _resolve(config.device)
     check_target(Path(config.out), config.overwrite)
     ds = load_dataset(config.dataset)
     observer = load_observer(config.observer, expected_spec_hash=ds.feature_spec_hash)
@@ -273,12 +284,21 @@ def run(config: PolicyConfig, progress: Callable[[dict], None] | None = None) ->
         obs = _observations(ds, observer, config)
         states = _cutting_states(clf, obs, config)
         data = _transitions(ds, obs, states, config)
-        curves = _train_iql(model, data, states.hardness_order, config, progress)
-        return _write_policy(config, ds, observer, clf, model, states, data, curves)
+        curves = _train_iql(model.to(device), data, states.hardness_order, config, progress)
+        return _write_policy(config, ds, observer, clf, model.to("cpu"), states, data, curves,
+                             device_label(device))
+
+
+def _resolve(name: str) -> str:
+    try:
+        return resolve_device(name)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
 
 
 def _write_policy(config: PolicyConfig, ds: Dataset, observer: Observer, clf: RegimeClassifier,
-                  model: DualHeadIQL, states: _CuttingStates, data: _Transitions, curves: dict) -> dict:
+                  model: DualHeadIQL, states: _CuttingStates, data: _Transitions, curves: dict,
+                  device: str = "cpu") -> dict:
     """Offline evaluation, then the bundle (config, weights, normalisation, metrics, report); returns metrics."""
     low, high = np.asarray(config.action_low), np.asarray(config.action_high)
     model.eval()
@@ -300,7 +320,8 @@ def _write_policy(config: PolicyConfig, ds: Dataset, observer: Observer, clf: Re
                "cluster_mean_f_rms_n": states.cluster_f_rms.tolist(),
                "hardness_order": states.hardness_order.tolist(), "kmeans_inertia": states.inertia,
                "classifier_accuracy": states.classifier_accuracy, "n_transitions": len(data.b),
-               "steps": config.steps, "mean_reward": float(data.r_phys.mean()), "curves": curves}
+               "steps": config.steps, "mean_reward": float(data.r_phys.mean()),
+               "device": device, "curves": curves}
     state = {f"classifier.{k}": v for k, v in clf.state_dict().items()}
     state.update(model.state_dict())
 
