@@ -101,8 +101,9 @@ def _hdf5(m: ThermalMap) -> FrameSource:
         raise DataError(f"{m.file}: no dataset {m.dataset!r}")
     d = f[m.dataset]
     if d.ndim != 3:
+        got = d.shape  # read before the file closes
         f.close()
-        raise DataError(f"{m.file}: dataset {m.dataset!r} has shape {d.shape}, expected (frames, height, width)")
+        raise DataError(f"{m.file}: dataset {m.dataset!r} has shape {got}, expected (frames, height, width)")
     shape = tuple(d.shape[1:])
     return FrameSource(d.shape[0], shape[0], shape[1], lambda i: _check(np.asarray(d[i]), i, shape, str(m.file)),
                        f.close)
