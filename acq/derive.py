@@ -180,14 +180,19 @@ def _force_table(blocks, daq_t_first_ns) -> tuple[pa.Table, dict | None]:
     idx = np.concatenate([first + np.arange(len(c), dtype=np.int64) for first, _, _, _, _, c in blocks])
     codes = np.concatenate([c for *_, c in blocks])
     tare = ForceTare(names, scale, fs)
-    tare.offsets = tare_offsets(idx, codes.astype(np.float64) * np.asarray(scale, dtype=np.float64), fs)
-    values = codes.astype(np.float32) * scale.astype(np.float32)
-    if tare.offsets is not None:
-        values -= tare.offsets.astype(np.float32)
-    t_ns = t_first + np.round(idx * (1e9 / fs)).astype(np.int64)
-    cols = {"t_ns": t_ns}
-    for ch in FORCE_CHANNELS:
-        cols[ch] = values[:, names.index(ch)]
+    early = idx < int(round(tare.window_s * fs))  # only the tare window is needed in float64
+    tare.offsets = tare_offsets(idx[early], codes[early].astype(np.float64) * np.asarray(scale, dtype=np.float64), fs,
+                                tare.window_s)
+    scale32 = scale.astype(np.float32)
+    offsets32 = None if tare.offsets is None else tare.offsets.astype(np.float32)
+    cols = {"t_ns": t_first + np.round(idx * (1e9 / fs)).astype(np.int64)}
+    del idx
+    for ch in FORCE_CHANNELS:  # one channel at a time: no (n, 6) float copy beside the codes
+        k = names.index(ch)
+        v = codes[:, k].astype(np.float32) * scale32[k]
+        if offsets32 is not None:
+            v -= offsets32[k]
+        cols[ch] = v
     return pa.Table.from_pydict(cols, schema=S.FORCE), tare.to_dict()
 
 
