@@ -306,5 +306,9 @@ from .cli_calibrate import twin_calibrate_cmd  # noqa: E402  (acq twin-calibrate
 
 main.add_command(twin_calibrate_cmd)
 
+from .cli_push import push_cmd  # noqa: E402  (acq push)
+
+main.add_command(push_cmd)
+
 if __name__ == "__main__":
     main()

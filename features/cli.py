@@ -10,11 +10,15 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from schemas.cli import LazyProgress, error_message, suite_group, usage_errors
+from schemas.cli import LazyProgress, cache_option, error_message, suite_group, usage_errors
 from schemas.errors import DataError, UsageError
 
 err = Console(stderr=True, soft_wrap=True)
 out = Console()
+
+
+def _log(line: str) -> None:
+    err.print(line, highlight=False)
 
 
 @suite_group()
@@ -28,66 +32,80 @@ def main() -> None:
 
 
 @main.command("build")
-@click.argument("sessions", type=click.Path(path_type=Path))
-@click.option("--out", type=click.Path(path_type=Path), required=True, help="Dataset folder.")
+@click.argument("sessions", type=click.Path())
+@click.option("--out", type=click.Path(), required=True, help="Dataset folder or URL.")
 @click.option("--spec", "spec_file", type=click.Path(path_type=Path), default=None,
               help="FeatureSpec JSON [default: 100 ms windows, 50 ms hop, all descriptors].")
 @click.option("--workers", type=int, default=1, show_default=True, help="Parallel processes.")
-def build_cmd(sessions, out, spec_file, workers):
+@cache_option
+def build_cmd(sessions, out, spec_file, workers, cache):
     """Turn a folder of sessions into one dataset (incremental: unchanged sessions are kept).
+
+    SESSIONS and --out may be URLs (s3://, gs://, abfs://, file://): the sessions' tables are copied
+    into the cache and the dataset is built there, then uploaded (docs/scale.md, "Object storage").
 
     \b
     Examples:
       features build data/sessions --out data/datasets/ribs
       features build data/sessions --out data/datasets/ribs-hann --spec hann.json --workers 2
+      features build s3://lab/sessions --out s3://lab/datasets/ribs
     """
+    from schemas import MANIFEST_NAME
+    from schemas.storage import display, is_remote, staged_input, staged_output
+
     from .build import BuildConfig, build_dataset, find_sessions
     from .spec import FeatureSpec
 
-    if not Path(sessions).exists():
+    if not is_remote(sessions) and not Path(sessions).exists():
         raise UsageError(f"sessions folder {sessions} does not exist")
     try:
         spec = FeatureSpec.load(spec_file) if spec_file else FeatureSpec()
     except (OSError, ValueError) as exc:
         raise UsageError(f"spec {spec_file}: {error_message(exc)}") from None
-    total = len(find_sessions(sessions))
-    if total == 0:
-        raise UsageError(f"no sessions (folders with session.json) under {sessions}")
-    with usage_errors():
-        cfg = BuildConfig(sessions=Path(sessions), out=Path(out), spec=spec, workers=max(1, workers))
-    with usage_errors(), LazyProgress(TextColumn("[bold]features"), BarColumn(), MofNCompleteColumn(),
-                                      TextColumn("{task.description}"), TimeElapsedColumn(), console=err,
-                                      total=total) as bar:
-        report = build_dataset(cfg, lambda name, st: bar.update(advance=1, description=f"{st} {name}"))
+    with staged_input(sessions, cache, include=(MANIFEST_NAME, "*.parquet"), sessions=True, log=_log) as local, \
+            staged_output(out, cache, log=_log) as local_out:
+        total = len(find_sessions(local))
+        if total == 0:
+            raise UsageError(f"no sessions (folders with session.json) under {display(sessions)}")
+        with usage_errors():
+            cfg = BuildConfig(sessions=Path(local), out=Path(local_out), spec=spec, workers=max(1, workers))
+        with usage_errors(), LazyProgress(TextColumn("[bold]features"), BarColumn(), MofNCompleteColumn(),
+                                          TextColumn("{task.description}"), TimeElapsedColumn(), console=err,
+                                          total=total) as bar:
+            report = build_dataset(cfg, lambda name, st: bar.update(advance=1, description=f"{st} {name}"))
     err.print(f"{len(report.built)} built, {len(report.kept)} unchanged, {len(report.skipped)} skipped; "
-              f"{report.rows:,} rows in {out}", highlight=False)
+              f"{report.rows:,} rows in {display(out)}", highlight=False)
     if report.latency_s:
         lat = np.array(list(report.latency_s.values()))
         err.print(f"camera latency residual (IR vs force onset): median {np.median(lat) * 1e3:.0f} ms "
                   f"over {len(lat)} sessions", highlight=False)
     for name, why in report.skipped.items():
         err.print(f"[yellow]skipped[/] {name}: {why}", highlight=False)
-    click.echo(str(out))
+    click.echo(display(out))
     if report.skipped:
         raise click.exceptions.Exit(1)
 
 
 @main.command("info")
-@click.argument("dataset", type=click.Path(path_type=Path))
-def info_cmd(dataset):
-    """Rows, specimens, label coverage and per-column statistics of a dataset.
+@click.argument("dataset", type=click.Path())
+@cache_option
+def info_cmd(dataset, cache):
+    """Rows, specimens, label coverage and per-column statistics of a dataset (a folder or URL).
 
     \b
     Example:
       features info data/datasets/ribs
     """
+    from schemas.storage import display, staged_input
+
     from .build import load_dataset
 
     try:
-        manifest, df = load_dataset(dataset)
+        with staged_input(dataset, cache, log=_log) as local:
+            manifest, df = load_dataset(local)
     except FileNotFoundError as exc:
         raise DataError(error_message(exc)) from None
-    out.print(f"[bold]{dataset}[/]  {df.height:,} rows, {df['session_id'].n_unique()} sessions, "
+    out.print(f"[bold]{display(dataset)}[/]  {df.height:,} rows, {df['session_id'].n_unique()} sessions, "
               f"FeatureSpec {manifest['feature_spec_hash']}")
     t = Table("specimen", "sessions", "rows", "label coverage")
     for spec_id in sorted(df["specimen"].unique().to_list()):

@@ -8,12 +8,13 @@ from __future__ import annotations
 
 import json
 import sys
+from contextlib import contextmanager
 from pathlib import Path
 
 import click
 
 from acq.live import live_options, live_view, parse_live
-from schemas.cli import error_message, suite_group, usage_errors
+from schemas.cli import cache_option, error_message, suite_group, usage_errors
 from schemas.errors import DataError, UsageError
 
 from .config import ServoConfig, TrialConfig
@@ -190,9 +191,9 @@ def compare(trials_dir, constant_dir, protocol, as_json, figures):
 @click.option("--kind", type=click.Choice(["rib", "skull"]), default=None,
               help="Specimen kind (rib: line cuts, skull: spirals); with --population, default rib.")
 @click.option("--prefix", default=None, help="With --population: the ids' prefix (one folder-name part).")
-@click.option("--policy", "policy_path", type=click.Path(path_type=Path), required=True)
-@click.option("--observer", "observer_path", type=click.Path(path_type=Path), required=True)
-@click.option("--out", type=click.Path(path_type=Path), required=True, help="Evaluation folder.")
+@click.option("--policy", "policy_path", type=click.Path(), required=True, help="Policy bundle folder or URL.")
+@click.option("--observer", "observer_path", type=click.Path(), required=True, help="Observer bundle folder or URL.")
+@click.option("--out", type=click.Path(), required=True, help="Evaluation folder or URL.")
 @click.option("--baseline", default="paper", show_default=True,
               help="Comma-separated: paper (each specimen's learned trial's temporal mean action), bundle (the "
                    "bundle's constant), unfiltered (the learned policy without the safety filter); both = "
@@ -207,8 +208,9 @@ def compare(trials_dir, constant_dir, protocol, as_json, figures):
 @click.option("--max-duration", type=float, default=None, help="Time limit per trial [s].")
 @click.option("--overwrite", is_flag=True, help="Run every trial again (finished trials are reused otherwise).")
 @live_options
+@cache_option
 def eval_(specimens, population, kind, prefix, policy_path, observer_path, out, baseline, safety_filter, workers,
-          seed, twin_profile, max_duration, overwrite, live, live_allow_remote):
+          seed, twin_profile, max_duration, overwrite, live, live_allow_remote, cache):
     """Evaluate the learned policy against constant baselines over specimens (the unit of replication).
 
     One trial per specimen and policy; paired statistics over specimens (bootstrap 95 % CI of the mean
@@ -223,6 +225,8 @@ def eval_(specimens, population, kind, prefix, policy_path, observer_path, out, 
           --out data/eval --baseline both
       runtime eval --population 4 --kind skull --prefix S --policy models/policy --observer models/observer \\
           --out data/eval-skull
+      runtime eval --population 8 --kind rib --prefix P --policy s3://lab/models/policy \\
+          --observer s3://lab/models/observer --out s3://lab/eval-P
     """
     from . import evaluate
 
@@ -233,19 +237,37 @@ def eval_(specimens, population, kind, prefix, policy_path, observer_path, out, 
             kind=kind or ids[0].split("-", 1)[0], baselines=_baselines(baseline), safety_filter=safety_filter,
             workers=workers, seed=seed, twin_profile=twin_profile, max_duration_s=max_duration, overwrite=overwrite,
             prefix=prefix)
-    for p, name in ((policy_path, "--policy"), (observer_path, "--observer")):
-        if not Path(p).is_dir():
-            raise UsageError(f"{name} {p} is not a bundle folder")
     address = parse_live(live, live_allow_remote) if live is not None else None
-    with live_view(address) as view:  # with a view, every trial runs in this process (whatever --workers)
-        result = evaluate.run(cfg, progress=_show_eval_trial, live=view)
+    from schemas.storage import display
+
+    with _staged_eval(cfg, cache) as cfg:  # URLs: local copies in the cache; the output uploaded at the end
+        for p, given, name in ((cfg.policy, policy_path, "--policy"), (cfg.observer, observer_path, "--observer")):
+            if not Path(p).is_dir():
+                raise UsageError(f"{name} {display(given)} is not a bundle folder")
+        with live_view(address) as view:  # with a view, every trial runs in this process (whatever --workers)
+            result = evaluate.run(cfg, progress=_show_eval_trial, live=view)
     failed = [f"trial {f['policy']}/{f['session']}: {f['fault'] if f['fault'] is not None else f['session_status']}"
               for f in result["failed"]] + [f"trial {e['policy']}/{e['session']}: {e['error']}" for e in result["errors"]]
     for line in failed:
         click.echo(line, err=True)
-    click.echo(f"evaluation of {result['n']} specimens in {out} (eval.json, eval.md, figures/)")
+    click.echo(f"evaluation of {result['n']} specimens in {display(out)} (eval.json, eval.md, figures/)")
     if failed:
         raise click.exceptions.Exit(1)
+
+
+@contextmanager
+def _staged_eval(cfg, cache):
+    """``cfg`` with its bundles and output folder as local folders (``schemas.storage``)."""
+    from dataclasses import replace
+
+    from schemas.storage import staged_input, staged_output
+
+    def log(line: str) -> None:
+        click.echo(line, err=True)
+
+    with staged_input(cfg.policy, cache, log=log) as pol, staged_input(cfg.observer, cache, log=log) as obs, \
+            staged_output(cfg.out, cache, log=log) as out:
+        yield replace(cfg, policy=Path(pol), observer=Path(obs), out=Path(out))
 
 
 def _baselines(text: str) -> tuple[str, ...]:

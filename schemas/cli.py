@@ -186,3 +186,13 @@ class LazyProgress:
     def __exit__(self, *exc) -> None:
         if self._bar is not None:
             self._bar.stop()
+
+
+def cache_option(command):
+    """``--cache DIR`` (env ``RLMACRO_CACHE``): where a command keeps its local copies of URL inputs and
+    outputs (``schemas.storage``; default ``~/.cache/rl-macro``)."""
+    from .storage import CACHE_ENV, DEFAULT_CACHE
+
+    return click.option("--cache", type=click.Path(file_okay=False), default=None, envvar=CACHE_ENV,
+                        help=f"Folder for local copies of URL inputs and outputs [env {CACHE_ENV}; default "
+                             f"{DEFAULT_CACHE}].")(command)

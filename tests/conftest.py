@@ -44,3 +44,32 @@ def idle_machine():
     load, cores = os.getloadavg()[0], os.cpu_count() or 1
     if load / cores > 0.6:
         pytest.skip(f"wall-clock real-time test on a busy machine: 1-minute load {load:.1f} on {cores} cores")
+
+
+@pytest.fixture(scope="session")
+def s3_server():
+    """A real S3-compatible server (moto's server mode) on loopback for the object-storage tests, with a
+    bucket ``lab``. Returns a function ``url(prefix) -> "s3://KEY:SECRET@lab/<prefix>?endpoint_override=..."``
+    that reaches it without any environment variable; ``url.endpoint`` is ``http://127.0.0.1:PORT``."""
+    import logging
+
+    import boto3
+    from moto.server import ThreadedMotoServer
+
+    quiet = logging.getLogger("werkzeug")  # the server's per-request lines
+    level = quiet.level
+    quiet.setLevel(logging.WARNING)
+    server = ThreadedMotoServer(ip_address="127.0.0.1", port=0, verbose=False)
+    server.start()
+    host, port = server.get_host_and_port()
+    endpoint = f"http://{host}:{port}"
+    boto3.client("s3", endpoint_url=endpoint, aws_access_key_id="test", aws_secret_access_key="test",
+                 region_name="us-east-1").create_bucket(Bucket="lab")
+
+    def url(prefix: str) -> str:
+        return f"s3://test:test@lab/{prefix}?endpoint_override={host}:{port}&scheme=http&region=us-east-1"
+
+    url.endpoint = endpoint
+    yield url
+    server.stop()
+    quiet.setLevel(level)

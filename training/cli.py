@@ -8,15 +8,19 @@ mismatched FeatureSpec), 2 usage error (unknown holdout specimen, existing bundl
 from __future__ import annotations
 
 from contextlib import contextmanager
-from pathlib import Path
 
 import click
 from rich.console import Console
 from rich.progress import BarColumn, TextColumn
 
-from schemas.cli import LazyProgress, suite_group
+from schemas.cli import LazyProgress, cache_option, suite_group
+from schemas.storage import display, staged_input, staged_output
 
 console = Console(stderr=True)
+
+
+def _log(line: str) -> None:
+    console.print(line, highlight=False)
 
 
 @contextmanager
@@ -39,9 +43,9 @@ def main():
 
 
 @main.command()
-@click.argument("dataset", type=click.Path(path_type=Path))
-@click.option("--out", type=click.Path(path_type=Path), default=Path("models/observer"), show_default=True,
-              help="Bundle folder (with --ablation: parent folder of one bundle per modality).")
+@click.argument("dataset", type=click.Path())
+@click.option("--out", type=click.Path(), default="models/observer", show_default=True,
+              help="Bundle folder or URL (with --ablation: parent folder of one bundle per modality).")
 @click.option("--holdout-specimen", default=None, help="Leave this specimen out of training entirely.")
 @click.option("--modality", type=click.Choice(["both", "force", "sound"]), default="both", show_default=True)
 @click.option("--ablation", is_flag=True, help="Train both, force and sound and print a comparison table.")
@@ -50,39 +54,46 @@ def main():
               help="History H in windows (40 x 50 ms = 2 s).")
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--overwrite", is_flag=True, help="Replace an existing bundle.")
-def observer(dataset, out, holdout_specimen, modality, ablation, epochs, history, seed, overwrite):
+@cache_option
+def observer(dataset, out, holdout_specimen, modality, ablation, epochs, history, seed, overwrite, cache):
     """Fit the CNN-LSTM observer on DATASET and write a bundle with report.
+
+    DATASET and --out may be URLs (s3://, gs://, abfs://, file://; docs/scale.md, "Object storage").
 
     \b
     Examples:
       train observer data/datasets/ribs --out models/observer --holdout-specimen rib-03
       train observer data/datasets/ribs --ablation --out models/ablation --epochs 10
+      train observer s3://lab/datasets/ribs --out s3://lab/models/observer
     """
     from training.observer.train import ObserverConfig, run
     from training.report import ablation_table
 
     modalities = ["both", "force", "sound"] if ablation else [modality]
     results = {}
-    for mod in modalities:
-        target = out / mod if ablation else out
-        cfg = ObserverConfig(dataset=str(dataset), out=str(target), modality=mod,
-                             holdout_specimen=holdout_specimen, epochs=epochs, history=history,
-                             seed=seed, overwrite=overwrite)
-        with _progress(f"observer ({mod}) epoch", epochs,
-                       lambda e: f"train {e['train_loss']:.4f} val {e['val_loss']:.4f}") as upd:
-            results[mod] = run(cfg, progress=upd)
-        t = results[mod]["test"]
-        click.echo(f"{mod}: wrote {target} (test R^2 {t['r2']:.3f}, MAE {t['mae']:.3f} C)" if t
-                   else f"{mod}: wrote {target}")
+    with staged_input(dataset, cache, log=_log) as local_ds, staged_output(out, cache, log=_log) as local_out:
+        for mod in modalities:
+            target = local_out / mod if ablation else local_out
+            cfg = ObserverConfig(dataset=str(local_ds), out=str(target), modality=mod,
+                                 holdout_specimen=holdout_specimen, epochs=epochs, history=history,
+                                 seed=seed, overwrite=overwrite)
+            with _progress(f"observer ({mod}) epoch", epochs,
+                           lambda e: f"train {e['train_loss']:.4f} val {e['val_loss']:.4f}") as upd:
+                results[mod] = run(cfg, progress=upd)
+            t = results[mod]["test"]
+            shown = f"{display(out)}/{mod}" if ablation else display(out)
+            click.echo(f"{mod}: wrote {shown} (test R^2 {t['r2']:.3f}, MAE {t['mae']:.3f} C)" if t
+                       else f"{mod}: wrote {shown}")
     if ablation:
         Console().print(ablation_table(results))
 
 
 @main.command()
-@click.argument("dataset", type=click.Path(path_type=Path))
-@click.option("--observer", "observer_path", type=click.Path(path_type=Path), default=Path("models/observer"),
-              show_default=True, help="Observer bundle that supplies dT_hat.")
-@click.option("--out", type=click.Path(path_type=Path), default=Path("models/policy"), show_default=True)
+@click.argument("dataset", type=click.Path())
+@click.option("--observer", "observer_path", type=click.Path(), default="models/observer",
+              show_default=True, help="Observer bundle (folder or URL) that supplies dT_hat.")
+@click.option("--out", type=click.Path(), default="models/policy", show_default=True,
+              help="Bundle folder or URL.")
 @click.option("--steps", type=click.IntRange(min=1), default=20000, show_default=True)
 @click.option("--clusters", type=click.IntRange(min=2), default=3, show_default=True)
 @click.option("--gamma", type=float, default=0.9, show_default=True,
@@ -103,25 +114,31 @@ def observer(dataset, out, holdout_specimen, modality, ablation, epochs, history
                    "one; symmetric: eq. 12 as published, which only keeps the depths apart.")
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--overwrite", is_flag=True, help="Replace an existing bundle.")
+@cache_option
 def policy(dataset, observer_path, out, steps, clusters, gamma, beta, expectile, decision_period, w_safe,
-           diversity_margin, diversity_weight, diversity, seed, overwrite):
+           diversity_margin, diversity_weight, diversity, seed, overwrite, cache):
     """Fit the classifier-guided dual-head IQL policy on DATASET and write a bundle with report.
 
+    DATASET, --observer and --out may be URLs (docs/scale.md, "Object storage").
+
     \b
-    Example:
+    Examples:
       train policy data/datasets/ribs --observer models/observer --out models/policy --steps 6000
+      train policy s3://lab/datasets/ribs --observer s3://lab/models/observer --out s3://lab/models/policy
     """
     from training.policy.train import PolicyConfig, run
 
-    cfg = PolicyConfig(dataset=str(dataset), observer=str(observer_path), out=str(out), steps=steps,
-                       clusters=clusters, gamma=gamma, beta=beta, expectile_tau=expectile,
-                       decision_period_s=decision_period, w_safe=w_safe, margin=diversity_margin,
-                       lambda_ap=diversity_weight, diversity=diversity, seed=seed, overwrite=overwrite)
-    with _progress("IQL update", steps,
-                   lambda e: f"V {e['value_loss']:.4f} Q {e['critic_loss']:.4f} pi {e['actor_loss']:.4f}") as upd:
-        m = run(cfg, progress=upd)
+    with staged_input(dataset, cache, log=_log) as local_ds, staged_input(observer_path, cache, log=_log) as obs, \
+            staged_output(out, cache, log=_log) as local_out:
+        cfg = PolicyConfig(dataset=str(local_ds), observer=str(obs), out=str(local_out), steps=steps,
+                           clusters=clusters, gamma=gamma, beta=beta, expectile_tau=expectile,
+                           decision_period_s=decision_period, w_safe=w_safe, margin=diversity_margin,
+                           lambda_ap=diversity_weight, diversity=diversity, seed=seed, overwrite=overwrite)
+        with _progress("IQL update", steps,
+                       lambda e: f"V {e['value_loss']:.4f} Q {e['critic_loss']:.4f} pi {e['actor_loss']:.4f}") as upd:
+            m = run(cfg, progress=upd)
     c = m["constant_action"]
-    click.echo(f"wrote {out}: q_improvement_fraction {m['q_improvement_fraction']:.3f}; constant baseline "
+    click.echo(f"wrote {display(out)}: q_improvement_fraction {m['q_improvement_fraction']:.3f}; constant baseline "
                f"v_f {c['v_f']:.2f} mm/s, n {c['n']:.0f} rpm, a_p {c['a_p']:.2f} mm; depth per regime "
                + ", ".join(f"{d:.2f}" for d in m["depth_per_cluster_mm"]) + " mm")
 
