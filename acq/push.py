@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-from schemas import MANIFEST_NAME, SessionFormatError, load_manifest, sha256_file
+from schemas import MANIFEST_NAME, SessionFormatError, load_manifest, open_session, sha256_file
 from schemas.errors import DataError, UsageError
 from schemas.storage import Location, list_files, parse_location, remote_sha256, upload_file
 
@@ -70,18 +70,13 @@ def local_hashes(folder: Path) -> dict[str, str]:
     """
     try:
         m = load_manifest(folder)
+        if m.status not in PUSHABLE:
+            raise UsageError(f"{folder}: session status is {m.status!r}, not complete; only a finished session "
+                             "is pushed")
+        open_session(folder, verify_hashes=True)  # every file the manifest lists, against its SHA-256
     except SessionFormatError as exc:
-        raise UsageError(str(exc)) from None
-    if m.status not in PUSHABLE:
-        raise UsageError(f"{folder}: session status is {m.status!r}, not complete; only a finished session is pushed")
-    hashes = {}
-    for name, entry in m.files.items():
-        path = folder / name
-        if not path.is_file():
-            raise UsageError(f"{path}: listed in session.json but missing; not pushed")
-        if sha256_file(path) != entry["sha256"]:
-            raise UsageError(f"{path}: SHA-256 differs from session.json (changed or damaged); not pushed")
-        hashes[name] = entry["sha256"]
+        raise UsageError(f"{exc}; not pushed") from None
+    hashes = {name: entry["sha256"] for name, entry in m.files.items()}
     for path in sorted(p for p in folder.rglob("*") if p.is_file()):
         rel = path.relative_to(folder).as_posix()
         if rel not in hashes and rel != MANIFEST_NAME and not any(s.startswith(".") for s in rel.split("/")):

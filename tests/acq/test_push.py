@@ -86,7 +86,7 @@ def test_a_session_not_finished_or_changed_is_refused(sessions, s3_server, tmp_p
     shutil.copytree(sessions / "shared", unfinished)
     m = json.loads((unfinished / "session.json").read_text())
     (unfinished / "session.json").write_text(json.dumps({**m, "status": "incomplete"}))
-    for folder, message in ((changed, "force.parquet: SHA-256 differs from session.json"),
+    for folder, message in ((changed, "force.parquet: SHA-256 differs from the manifest"),
                             (unfinished, "session status is 'incomplete', not complete")):
         r = CliRunner().invoke(acq_main, ["push", str(folder), s3_server("push/refused")])
         assert r.exit_code == 2 and message in r.output
