@@ -10,7 +10,7 @@ The suite's readers and writers work on local folders. A command given a URL sta
 - an output (:func:`staged_output`) hands out its local copy (holding what the location holds, so an
   incremental writer sees its earlier work); when the block ends without an error, every file the
   block wrote or changed is uploaded, the commit files (:data:`COMMIT_NAMES`) of each folder after the
-  rest of it, the outermost last, and files the block removed are removed at the location.
+  rest of it, the outermost last. Nothing is ever deleted at a location.
 
 A folder at a location is what its prefix holds; a prefix without ``session.json`` is not a session.
 Names starting with ``.`` (the suite's temporary names) are never copied. Filesystems come from
@@ -244,21 +244,25 @@ def session_files(files: dict[str, Remote]) -> dict[str, Remote]:
 
 @dataclass
 class Transfers:
-    """What a staging step moved: files and bytes down and up, files reused, seconds [s]."""
+    """What a staging step moved: files and bytes down and up, files reused, cache copies removed,
+    objects kept at the location though the run removed them, seconds [s]."""
 
     downloaded: int = 0
     bytes_down: int = 0
     uploaded: int = 0
     bytes_up: int = 0
     reused: int = 0
-    removed: int = 0
+    removed: int = 0  # cache copies of objects deleted at the location
+    kept: int = 0  # objects the run removed locally, left at the location
     seconds: float = 0.0
 
     def line(self, what: str, where: str) -> str:
         """One line for a log: ``staged s3://lab/x: 3 files down (12.1 MB), 4 reused, 0.4 s (30.2 MB/s)``."""
         parts = [f"{_files(self.downloaded)} down ({self.bytes_down / 1e6:.1f} MB)" if self.downloaded else "",
                  f"{_files(self.uploaded)} up ({self.bytes_up / 1e6:.1f} MB)" if self.uploaded else "",
-                 f"{self.reused} reused" if self.reused else "", f"{self.removed} removed" if self.removed else ""]
+                 f"{self.reused} reused" if self.reused else "",
+                 f"{_files(self.removed)} gone there dropped from the cache" if self.removed else "",
+                 f"{_files(self.kept)} the run removed kept there" if self.kept else ""]
         rate = (self.bytes_down + self.bytes_up) / 1e6 / self.seconds if self.seconds > 0 else 0.0
         moved = ", ".join(p for p in parts if p) or "nothing to copy"
         return f"{what} {where}: {moved}, {self.seconds:.1f} s ({rate:.1f} MB/s)"
@@ -319,7 +323,7 @@ class _Stage:
         if include:
             remote = {r: v for r, v in remote.items() if _matches(r, include)}
         expected: dict[str, str] = {}
-        for rel in sorted(remote, key=lambda r: (not r.endswith(MANIFEST_NAME), r)):
+        for rel in sorted(remote, key=lambda r: (r.rsplit("/", 1)[-1] != MANIFEST_NAME, r)):
             self._pull_one(rel, remote[rel], expected.get(rel), keep_local)
             if rel.rsplit("/", 1)[-1] == MANIFEST_NAME:
                 expected.update(_manifest_hashes(self.root / rel, rel))
@@ -349,8 +353,8 @@ class _Stage:
         self.moved.bytes_down += remote.size
 
     def push(self, known: set[str]) -> None:
-        """Upload what changed locally since the pull (commit files last) and remove at the location
-        the files of ``known`` that are gone locally."""
+        """Upload what changed locally since the pull (commit files last). Files of ``known`` (at the
+        location) that the run removed locally are left at the location and counted in ``kept``."""
         start = time.perf_counter()
         local = set()
         if self.root.is_dir():
@@ -370,10 +374,9 @@ class _Stage:
         for rel, remote in listed.items():
             if rel in self.state and self.state[rel]["remote_size"] is None:
                 self.state[rel].update(remote_size=remote.size, remote_mtime_ns=remote.mtime_ns)
-        for rel in sorted(known - local):
-            self.loc.fs.delete_file(self.loc.child(rel).path)
+        for rel in known - local:  # removed by the run (--overwrite): kept at the location, never deleted there
             self.state.pop(rel, None)
-            self.moved.removed += 1
+            self.moved.kept += 1
         self.save()
         self.moved.seconds += time.perf_counter() - start
 
@@ -432,8 +435,8 @@ def staged_output(location: str | os.PathLike, cache: str | os.PathLike | None =
     """A local folder for an output at ``location`` (the location itself when it is local).
 
     The folder holds what the location holds (it does not exist when the location is empty). When the
-    block ends without an error its changes go to the location: new and changed files (commit files
-    last, see :func:`commit_order`), and removals of files the block deleted. After an error nothing is
+    block ends without an error its new and changed files go to the location (commit files last, see
+    :func:`commit_order`); a file the block deleted stays at the location. After an error nothing is
     sent; the folder keeps the work, and the next run with the same cache resumes from it.
     """
     loc = parse_location(location)

@@ -105,7 +105,7 @@ def test_an_output_is_committed_last_and_an_interrupted_upload_resumes(s3_server
     assert remote_sha256(loc, "figures/a.png") == hashlib.sha256(b"png").hexdigest()
 
 
-def test_an_output_run_again_keeps_what_it_did_not_change_and_mirrors_removals(s3_server, tmp_path):
+def test_an_output_run_again_sends_only_its_changes_and_deletes_nothing_there(s3_server, tmp_path):
     url = s3_server("stage-out/dataset")
     with staged_output(url, tmp_path / "c1") as out:
         _tree(out, {"dataset.json": b"{}", "specimen=a/s1.parquet": b"1", "specimen=a/s2.parquet": b"2"})
@@ -114,8 +114,14 @@ def test_an_output_run_again_keeps_what_it_did_not_change_and_mirrors_removals(s
         assert (out / "specimen=a/s1.parquet").read_bytes() == b"1"
         (out / "specimen=a/s2.parquet").unlink()
         (out / "dataset.json").write_bytes(b"{}")  # rewritten, the same content: not sent again
-    assert "3 files down" in lines[0] and "up" not in lines[0] and "1 removed" in lines[0]
-    assert sorted(list_files(parse_location(url))) == ["dataset.json", "specimen=a/s1.parquet"]
+        (out / "specimen=a/s1.parquet").write_bytes(b"one")
+    assert "3 files down" in lines[0] and "1 file up" in lines[0] and "1 file the run removed kept there" in lines[0]
+    loc = parse_location(url)
+    assert sorted(list_files(loc)) == ["dataset.json", "specimen=a/s1.parquet", "specimen=a/s2.parquet"]
+    assert remote_sha256(loc, "specimen=a/s1.parquet") == hashlib.sha256(b"one").hexdigest()
+    with staged_output(url, tmp_path / "c1", log=lines.append) as out:  # the first cache catches up
+        assert (out / "specimen=a/s1.parquet").read_bytes() == b"one"
+    assert "1 file down" in lines[1] and "2 reused" in lines[1]
 
 
 def test_a_failed_block_sends_nothing_and_keeps_its_work_for_the_next_run(s3_server, tmp_path):
