@@ -178,7 +178,8 @@ def build_dataset(cfg: BuildConfig, on_progress: Callable[[str, str], None] | No
         sid, rel, rows, info = result
         m = json.loads((folder / "session.json").read_text())
         inputs[folder.name] = {"session_id": sid, "file": rel, "rows": rows, "digest": digest,
-                               "specimen": m["specimen"]["id"],
+                               "specimen": m["specimen"]["id"], "transect": m["specimen"].get("transect"),
+                               "seed": m.get("seed"),
                                "sha256": {n: m["files"].get(n, {}).get("sha256") for n in INPUT_FILES},
                                **info}
         report.built.append(folder.name)

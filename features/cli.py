@@ -1,4 +1,5 @@
-"""``features``: build training datasets from sessions and look at them. Exit 0 ok, 1 failure, 2 usage."""
+"""``features``: build training datasets from sessions, look at them, export them (Minari). Exit 0 ok, 1 failure,
+2 usage."""
 
 from __future__ import annotations
 
@@ -22,8 +23,9 @@ def main() -> None:
     """Feature windows (F_rms, spectral entropy, descriptors) and IR labels as training datasets.
 
     \b
-    Example:
+    Examples:
       features build data/sessions --out data/datasets/ribs --workers 2
+      features export data/datasets/ribs --format minari --observer models/observer --out data/minari
     """
 
 
@@ -101,6 +103,46 @@ def info_cmd(dataset):
         col = df[c] if c != "dT_label" else df.filter(df["label_ok"])[c]
         s.add_row(c, f"{col.mean():.4g}", f"{col.std():.4g}", f"{col.min():.4g}", f"{col.max():.4g}")
     out.print(s)
+
+
+@main.command("export")
+@click.argument("dataset", type=click.Path(path_type=Path))
+@click.option("--format", "fmt", type=click.Choice(["minari"]), required=True,
+              help="minari: the offline transitions of train policy as a Minari dataset.")
+@click.option("--observer", type=click.Path(path_type=Path), required=True,
+              help="Observer bundle that supplies dT_hat (trained on DATASET's FeatureSpec).")
+@click.option("--out", type=click.Path(path_type=Path), required=True,
+              help="Minari root: the dataset goes to OUT/<id>/ (load it with MINARI_DATASETS_PATH=OUT).")
+@click.option("--id", "dataset_id", default=None,
+              help="Minari dataset id [default: rlmacro/ribline/<DATASET folder name>-v0].")
+@click.option("--decision-period", type=float, default=0.1, show_default=True,
+              help="Seconds per transition, as train policy --decision-period.")
+@click.option("--w-safe", type=float, default=1.0, show_default=True,
+              help="Weight of the force and temperature penalty of the reward, as train policy --w-safe.")
+@click.option("--author", default=None, help="Author recorded in the dataset's metadata.")
+@click.option("--author-email", default=None, help="Contact recorded in the dataset's metadata.")
+@click.option("--overwrite", is_flag=True, help="Replace a dataset of the same id under OUT.")
+def export_cmd(dataset, fmt, observer, out, dataset_id, decision_period, w_safe, author, author_email, overwrite):
+    """Write DATASET's offline transitions (those train policy uses) in another format.
+
+    With --format minari: observations [dT_hat, F_rms, S_ent], actions (v_f, n, a_p), eq. 9 rewards,
+    terminations, truncations and the safety cost in infos, one Minari episode per chain of decision
+    periods; the metadata carries the FeatureSpec hash, the source dataset's hash, the observer bundle's and
+    the environment spec (rlmacro/RibLine-v0 with this observer), so dataset.recover_environment() builds
+    the matching env. train policy OUT/<id> --observer OBSERVER trains on it.
+
+    \b
+    Examples:
+      features export data/datasets/ribs --format minari --observer models/observer --out data/minari
+      MINARI_DATASETS_PATH=data/minari python -c "import minari; print(minari.load_dataset('rlmacro/ribline/ribs-v0'))"
+      train policy data/minari/rlmacro/ribline/ribs-v0 --observer models/observer --out models/policy-minari
+    """
+    from .export import export
+
+    res = export(fmt, dataset, observer, out, dataset_id=dataset_id, w_safe=w_safe,
+                 decision_period_s=decision_period, author=author, author_email=author_email, overwrite=overwrite)
+    err.print(f"{res.dataset_id}: {res.episodes} episodes, {res.steps:,} steps", highlight=False)
+    click.echo(str(res.path))
 
 
 if __name__ == "__main__":

@@ -123,7 +123,7 @@ class TrialConfig:
     ``ir_correction``: the camera's sparse labels correct the observer's bias for the safety layers
     (:mod:`runtime.ir_correction`; nothing happens on a rig without a camera)."""
 
-    policy: Path
+    policy: Path | None  # None: no policy bundle (only the Gymnasium environments, where the agent acts)
     observer: Path
     out: Path
     specimen: str = "rib-02"

@@ -50,18 +50,22 @@ class Bundles:
 
 
 def load_bundles(cfg: TrialConfig, spec: FeatureSpec | None = None) -> Bundles:
-    """Load both bundles; refuse any whose FeatureSpec hash differs from the runtime's features."""
+    """Load both bundles; refuse any whose FeatureSpec hash differs from the runtime's features.
+
+    ``cfg.policy`` None loads the observer alone (``Bundles.policy`` None: the Gymnasium environments'
+    ``policy=None``, where the agent is the only policy)."""
     from training import DataError, SpecMismatchError, TrainingError, load_observer, load_policy
 
     spec = spec or FeatureSpec()
     try:
         obs = load_observer(cfg.observer, expected_spec_hash=spec.hash())
-        pol = load_policy(cfg.policy, expected_spec_hash=spec.hash())
+        pol = None if cfg.policy is None else load_policy(cfg.policy, expected_spec_hash=spec.hash())
     except SpecMismatchError as exc:
         raise RuntimeDataError(f"refusing bundle: {exc}") from None
     except (DataError, TrainingError, FileNotFoundError, OSError, KeyError, ValueError) as exc:
         raise RuntimeDataError(f"cannot load bundle: {exc}") from None
-    check_decision_period(pol.config, cfg.decision_hz, cfg.policy)
+    if pol is not None:
+        check_decision_period(pol.config, cfg.decision_hz, cfg.policy)
     return Bundles(obs, pol, spec)
 
 

@@ -52,8 +52,11 @@ ALLOWED_IMPORTS = {
     "training": {"schemas", "features"},
     "runtime": {"schemas", "acq", "features", "labeling", "training"},
 }
-#: sub-packages allowed more than their package: acq's tools that sit above features and labeling
-ALLOWED_EXTRA = {"acq/calibrate": {"features", "labeling"}, "acq/importer": {"features", "labeling"}}
+#: sub-packages allowed more than their package: acq's tools that sit above features and labeling, and
+#: features' export, whose Minari format holds train policy's transitions (training computes them: the
+#: observer's dT_hat, eq. 9); training never imports features.export, so no cycle forms
+ALLOWED_EXTRA = {"acq/calibrate": {"features", "labeling"}, "acq/importer": {"features", "labeling"},
+                 "features/export": {"training"}}
 TOP_LEVEL = set(ALLOWED_IMPORTS) | {"macro_cli", "macro_demo"}
 
 
@@ -78,6 +81,25 @@ def test_the_import_rule_sees_imports_inside_functions(tmp_path):
     src.write_text("import numpy\nfrom schemas.rig import F_MAX_N\ndef f():\n    import runtime.loop\n"
                    "    from . import sibling\n")
     assert project_imports(src) == {"schemas", "runtime"}
+
+
+def test_nothing_below_features_export_imports_it():
+    """``features.export`` may import ``training`` only because nothing it imports comes back to it:
+    no module of ``training`` (nor of the rest of ``features``, other than its command line) imports it."""
+    import ast
+
+    found = []
+    for path in _sources(("training", "features")):
+        rel = path.relative_to(ROOT).as_posix()
+        if rel.startswith("features/export/") or rel == "features/cli.py":
+            continue
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import) else
+                     [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
+            if any(n == "features.export" or n.startswith("features.export.") for n in names) or (
+                    isinstance(node, ast.ImportFrom) and node.level > 0 and (node.module or "").startswith("export")):
+                found.append(rel)
+    assert not found, "imports of features.export: " + ", ".join(found)
 
 
 def test_packages_import_only_downwards():

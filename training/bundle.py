@@ -81,6 +81,23 @@ def write_bundle(out: str | Path, *, config: dict, state: dict[str, torch.Tensor
     return out
 
 
+def bundle_sha256(path: str | Path) -> str:
+    """SHA-256 of a bundle's files (``BUNDLE_FILES``, in that order): the bundle's identity, the same for
+    every copy of it. Raises ``DataError`` when one is missing."""
+    import hashlib
+
+    path = Path(path)
+    missing = [f for f in BUNDLE_FILES if not (path / f).is_file()]
+    if missing:
+        raise DataError(f"{path} is not a model bundle (missing {', '.join(missing)})")
+    h = hashlib.sha256()
+    for name in BUNDLE_FILES:
+        data = (path / name).read_bytes()
+        h.update(f"{name}:{len(data)}:".encode())
+        h.update(data)
+    return h.hexdigest()
+
+
 @dataclasses.dataclass(frozen=True)
 class BundleFiles:
     """The parsed contents of a bundle folder."""

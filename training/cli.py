@@ -2,7 +2,7 @@
 
 Exit codes (``schemas.cli``): 0 success, 1 data fault (missing dataset.json, missing columns, no label_ok rows,
 mismatched FeatureSpec), 2 usage error (unknown holdout specimen, existing bundle without
-``--overwrite``, bad option values).
+``--overwrite``, bad option values, a Minari dataset with another observer or other reward settings).
 """
 
 from __future__ import annotations
@@ -107,9 +107,16 @@ def policy(dataset, observer_path, out, steps, clusters, gamma, beta, expectile,
            diversity_margin, diversity_weight, diversity, seed, overwrite):
     """Fit the classifier-guided dual-head IQL policy on DATASET and write a bundle with report.
 
+    DATASET is a features dataset, or a Minari dataset of its transitions (features export --format
+    minari): its folder, or its id in the local Minari root ($MINARI_DATASETS_PATH, else
+    ~/.minari/datasets). A Minari dataset already holds the observer's dT_hat and eq. 9's rewards: --observer
+    must be the bundle it was exported with, --w-safe and --decision-period its settings.
+
     \b
-    Example:
+    Examples:
       train policy data/datasets/ribs --observer models/observer --out models/policy --steps 6000
+      train policy data/minari/rlmacro/ribline/ribs-v0 --observer models/observer --out models/policy-minari
+      MINARI_DATASETS_PATH=data/minari train policy rlmacro/ribline/ribs-v0 --out models/policy-minari
     """
     from training.policy.train import PolicyConfig, run
 

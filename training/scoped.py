@@ -1,7 +1,8 @@
-"""Process-wide PyTorch settings, scoped: each context manager restores what it found.
+"""Process-wide settings, scoped: each context manager restores what it found.
 
-Library code never sets a thread count, a determinism flag or the random seed for the whole process;
-a trainer or the runtime wraps its work in these instead, and entry points may set what they like.
+Library code never sets a thread count, a determinism flag, the random seed or an environment variable
+for the whole process; a trainer or the runtime wraps its work in these instead, and entry points may set
+what they like.
 """
 
 from __future__ import annotations
@@ -83,3 +84,29 @@ def seeded_torch(seed: int) -> Iterator[None]:
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
         yield
+
+
+@contextmanager
+def env_var(name: str, value: str) -> Iterator[None]:
+    """Run the block with the environment variable ``name`` set to ``value``, then restore it (or unset it
+    again): for a library that reads a setting only from the environment (Minari's dataset root,
+    ``MINARI_DATASETS_PATH``). Not for threads that read the variable meanwhile.
+
+    >>> import os
+    >>> with env_var("RLMACRO_DOCTEST_VAR", "x"):
+    ...     os.environ["RLMACRO_DOCTEST_VAR"]
+    'x'
+    >>> "RLMACRO_DOCTEST_VAR" in os.environ
+    False
+    """
+    import os
+
+    before = os.environ.get(name)
+    os.environ[name] = str(value)
+    try:
+        yield
+    finally:
+        if before is None:
+            os.environ.pop(name, None)
+        else:
+            os.environ[name] = before

@@ -16,7 +16,8 @@ from __future__ import annotations
 
 from gymnasium.envs.registration import register, registry
 
-from .env import MillingEnv
+from .collect import record_minari
+from .env import MillingEnv, NoPolicy
 from .episode import Episode, StepCost
 
 RIB_LINE = "rlmacro/RibLine-v0"
@@ -30,4 +31,4 @@ for _id, _kw in _KWARGS.items():
     if _id not in registry:  # registering is the point of the import; once per process
         register(id=_id, entry_point=ENTRY_POINT, kwargs=_kw, disable_env_checker=False)
 
-__all__ = ["ENTRY_POINT", "RIB_LINE", "SKULL_SPIRAL", "Episode", "MillingEnv", "StepCost"]
+__all__ = ["ENTRY_POINT", "RIB_LINE", "SKULL_SPIRAL", "Episode", "MillingEnv", "NoPolicy", "StepCost", "record_minari"]

@@ -4,10 +4,13 @@ Inside runs what ``runtime run`` runs (features, observer, planner, velocity ser
 with ``safety_filter=True``, the safety filter); the agent replaces the policy's actor. The observation
 is the belief the policy sees (``training.policy.infer.Policy.belief``: dT_hat [C], F_rms [N], S_ent, the
 regime probabilities p_1..p_K), or with ``obs_mode="features"`` the observer's input window (H feature rows,
-oldest first, left-padded as the observer pads). The action is (v_f mm/s, n rpm, a_p mm) within the rig's
-limits (``schemas.rig.RIG_LIMITS``); the reward is eq. 9 (``training.policy.reward.reward`` with the policy
-bundle's settings) of the action and the F_rms and dT_hat it led to at the next decision, as the policy's
-transitions pair them. ``info["cost"]`` is the step's safety cost (:class:`~runtime.envs.episode.StepCost`).
+oldest first, left-padded as the observer pads). With ``policy=None`` there is no policy bundle: the belief
+has no regimes, o = (dT_hat, F_rms, S_ent), the observation of the offline transitions before a policy's
+classifier exists (``training.minari_io``, a Minari dataset's environment). The action is (v_f mm/s, n rpm,
+a_p mm) within the rig's limits (``schemas.rig.RIG_LIMITS``); the reward is eq. 9
+(``training.policy.reward.reward`` with the policy bundle's settings, or ``reward``) of the action and the
+F_rms and dT_hat it led to at the next decision, as the policy's transitions pair them. ``info["cost"]`` is
+the step's safety cost (:class:`~runtime.envs.episode.StepCost`).
 """
 
 from __future__ import annotations
@@ -23,7 +26,7 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.error import ResetNeeded
 
-from schemas.rig import rig_limits_low_high
+from schemas.rig import ACTION_RANGES, rig_limits_low_high
 from training.dataset import pad_history
 from training.policy.reward import reward
 
@@ -39,6 +42,25 @@ OBS_MODES = ("belief", "features")
 RESET_OPTIONS = ("specimen", "transect", "twin_profile", "max_duration_s")
 
 
+class NoPolicy:
+    """What an episode needs of a policy bundle where the env has none (``policy=None``): the belief
+    without regimes, o = (dT_hat [C], F_rms [N], S_ent), eq. 9's settings, the decision period and the
+    action before the first decision (``initial_action``; default the middle of the paper's grid)."""
+
+    n_clusters = 0
+
+    def __init__(self, reward: dict, initial_action: tuple[float, float, float] | None, decision_hz: float) -> None:
+        self.config = {**reward_settings(reward), "decision_period_s": 1.0 / float(decision_hz)}
+        mid = tuple(0.5 * (ACTION_RANGES[k][0] + ACTION_RANGES[k][1]) for k in ("v_f", "n", "a_p"))
+        self.constant_action = tuple(float(x) for x in (initial_action or mid))
+
+    def belief(self, dT_hat: float, f_rms: float, s_ent: float) -> np.ndarray:
+        return np.array([dT_hat, f_rms, s_ent], dtype=np.float64)
+
+    def act(self, belief):
+        raise RuntimeError("no policy bundle: the agent acts (runtime.envs.MillingEnv(policy=None))")
+
+
 class MillingEnv(gym.Env):
     """A rib line cut or a skull spiral on the twin, stepped one decision period (0.1 s at 10 Hz) at a time.
 
@@ -49,7 +71,8 @@ class MillingEnv(gym.Env):
     protocol : str
         ``"line"`` (rib) or ``"spiral"`` (skull).
     observer, policy : path
-        The bundles (the policy's classifier makes the belief; its config holds eq. 9's weights).
+        The bundles (the policy's classifier makes the belief; its config holds eq. 9's weights). ``policy``
+        None: no policy bundle, the observation (``"belief"``) is o = (dT_hat, F_rms, S_ent) without regimes.
     bundles : Bundles, optional
         Already loaded bundles (``runtime.trial.load_bundles``) instead of the two paths.
     twin_profile : str
@@ -74,7 +97,11 @@ class MillingEnv(gym.Env):
     decision_hz : float
         Decision rate [Hz] (the policy bundle's decision period).
     initial_action : (3,), optional
-        The action before the first decision (default: the policy bundle's constant action).
+        The action before the first decision (default: the policy bundle's constant action; without a policy
+        the middle of the paper's grid, ``schemas.rig.ACTION_RANGES``).
+    reward : dict, optional
+        Eq. 9's settings (``w_eff``, ``w_safe``, ``f_max_n``, ``dT_max_c``, ``cutter_radius_mm``; missing keys
+        take their defaults); None: the policy bundle's (without a policy, the defaults).
     overwrite : bool
         Replace a session folder of the same name under ``out``.
     """
@@ -82,22 +109,26 @@ class MillingEnv(gym.Env):
     metadata = {"render_modes": []}
 
     def __init__(self, specimen: str = "rib-02", protocol: str = "line", observer: str | Path = "models/observer",
-                 policy: str | Path = "models/policy", bundles: Bundles | None = None,
+                 policy: str | Path | None = "models/policy", bundles: Bundles | None = None,
                  twin_profile: str = "realistic", transect: int = 0, obs_mode: str = "belief",
                  max_duration_s: float | None = None, safety_filter: bool = False, out: str | Path | None = None,
                  decision_hz: float = 10.0, initial_action: tuple[float, float, float] | None = None,
-                 overwrite: bool = False, record: bool | None = None) -> None:
+                 overwrite: bool = False, record: bool | None = None, reward: dict | None = None) -> None:
         if obs_mode not in OBS_MODES:
             raise ValueError(f"obs_mode must be one of {OBS_MODES}, got {obs_mode!r}")
+        initial_action = None if initial_action is None else tuple(float(x) for x in initial_action)
         self._tmp = None if out is not None else Path(tempfile.mkdtemp(prefix="rlmacro-env-"))
-        self.cfg = TrialConfig(policy=Path(policy), observer=Path(observer), out=Path(out or self._tmp),
-                               specimen=specimen, protocol=protocol, trials=1, decision_hz=decision_hz,
-                               max_duration_s=max_duration_s, twin_profile=twin_profile, overwrite=overwrite,
-                               initial_action=initial_action, filter=FilterConfig(enabled=safety_filter))
+        self.cfg = TrialConfig(policy=None if policy is None else Path(policy), observer=Path(observer),
+                               out=Path(out or self._tmp), specimen=specimen, protocol=protocol, trials=1,
+                               decision_hz=decision_hz, max_duration_s=max_duration_s, twin_profile=twin_profile,
+                               overwrite=overwrite, initial_action=initial_action,
+                               filter=FilterConfig(enabled=safety_filter))
         self.transect, self.obs_mode = int(transect), obs_mode
         self.record = out is not None if record is None else bool(record)
         self.bundles = bundles or load_bundles(self.cfg)
-        self._reward_kw = reward_settings(self.bundles.policy.config)
+        if self.bundles.policy is None:
+            self.bundles = replace(self.bundles, policy=NoPolicy(reward or {}, initial_action, decision_hz))
+        self._reward_kw = reward_settings(reward if reward is not None else self.bundles.policy.config)
         self._kin = IiwaKinematics()
         low, high = rig_limits_low_high()
         self.action_space = spaces.Box(np.array(low, np.float32), np.array(high, np.float32), dtype=np.float32)
@@ -186,6 +217,11 @@ class MillingEnv(gym.Env):
         if self.obs_mode == "features":
             return pad_history(self._episode.loop.decision.history(), self.observation_space.shape[0]).astype(np.float32)
         return np.array([d.dT_hat, d.f_rms, d.s_ent, *d.p], dtype=np.float32)
+
+    @property
+    def reward_kwargs(self) -> dict:
+        """Eq. 9's settings of the reward (keyword arguments of ``training.policy.reward.reward``)."""
+        return dict(self._reward_kw)
 
     @property
     def episode(self) -> Episode | None:

@@ -9,10 +9,16 @@ sys.path.insert(0, str(Path(__file__).parent))
 
 
 @pytest.fixture(scope="session")
-def bundles_dir(tmp_path_factory):
+def bundles_made(tmp_path_factory):
+    """(observer, policy, dataset) folders: the dataset of twin cuts both bundles were trained on."""
     from bundles import make_bundles
 
-    obs, pol, _ = make_bundles(tmp_path_factory.mktemp("rt_bundles"))
+    return make_bundles(tmp_path_factory.mktemp("rt_bundles"))
+
+
+@pytest.fixture(scope="session")
+def bundles_dir(bundles_made):
+    obs, pol, _ = bundles_made
     return obs, pol
 
 

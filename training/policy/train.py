@@ -13,7 +13,7 @@ import torch
 
 from schemas.rig import ACTION_RANGES, CUTTER_RADIUS_MM, DT_MAX_C, F_MAX_N
 from training import report
-from training.bundle import check_target, write_bundle
+from training.bundle import bundle_sha256, check_target, write_bundle
 from training.dataset import Dataset, load_dataset
 from training.errors import DataError, UsageError
 from training.observer.infer import Observer, load_observer
@@ -140,6 +140,58 @@ def transitions(frame: pl.DataFrame, stride: int = 1) -> tuple[np.ndarray, np.nd
 
 
 @dataclass(frozen=True)
+class OfflineTransitions:
+    """The offline transitions the IQL learns from, in physical units; a features dataset
+    (:func:`offline_transitions`) and a Minari dataset (``training.minari_io``) both give one.
+
+    Attributes
+    ----------
+    states : ndarray (m, 3)
+        Observations o = [dT_hat C (the observer's), F_rms N, S_ent] (``OBS_LAYOUT``).
+    start, nxt : ndarray (n,) of int
+        Row of ``states`` that transition i starts from, and the row it leads to (one decision period on).
+    actions : ndarray (n, 3)
+        The action chosen after o was observed [v_f mm/s, n rpm, a_p mm] (``ACTION_LAYOUT``).
+    rewards : ndarray (n,)
+        Eq. 9 of that action and the F_rms and dT_hat of its next state (before ``reward_scale``).
+    done : ndarray (n,) of float32
+        1 where the episode ends with the step (the value after it is taken as 0).
+
+    From a features dataset, ``states`` holds one row per feature window (every window starts a
+    transition: ``start`` is ``arange(n)``).
+    """
+
+    states: np.ndarray
+    start: np.ndarray
+    nxt: np.ndarray
+    actions: np.ndarray
+    rewards: np.ndarray
+    done: np.ndarray
+
+    @property
+    def obs(self) -> np.ndarray:
+        """(n, 3) each transition's observation."""
+        return self.states[self.start]
+
+    @property
+    def next_obs(self) -> np.ndarray:
+        """(n, 3) each transition's next observation."""
+        return self.states[self.nxt]
+
+    def __len__(self) -> int:
+        return len(self.start)
+
+
+OBS_LAYOUT = ("dT_hat", "f_rms", "s_ent")
+"""The columns of ``OfflineTransitions.states``: the belief without the regime probabilities."""
+
+
+def reward_kwargs(config: PolicyConfig) -> dict:
+    """Eq. 9's settings of ``config`` as keyword arguments of ``training.policy.reward.reward``."""
+    return {k: float(getattr(config, k)) for k in ("w_eff", "w_safe", "f_max_n", "dT_max_c", "cutter_radius_mm")}
+
+
+@dataclass(frozen=True)
 class _Observations:
     """Per feature row: dT_hat [C] (the observer's), F_rms [N], S_ent, and the actions in force (n, 3)."""
 
@@ -166,16 +218,23 @@ class _CuttingStates:
 
 @dataclass(frozen=True)
 class _Transitions:
-    """Phase 2's data: network beliefs b, normalised actions a, scaled rewards r, next-row index, done."""
+    """Phase 2's data: network beliefs b of every state, normalised actions a, scaled rewards r, each
+    transition's state and next-state rows, done."""
 
     b: torch.Tensor
     a: torch.Tensor
     r: torch.Tensor
     r_phys: np.ndarray
+    start: torch.Tensor
     nxt: torch.Tensor
     done: torch.Tensor
     o_mean: np.ndarray
     o_std: np.ndarray
+
+    @property
+    def b_start(self) -> torch.Tensor:
+        """Each transition's belief."""
+        return self.b[self.start]
 
 
 def _standardise(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -197,36 +256,49 @@ def _observations(ds: Dataset, observer: Observer, config: PolicyConfig) -> _Obs
     return _Observations(dT_hat, f, s, act)
 
 
-def _cutting_states(clf: RegimeClassifier, obs: _Observations, config: PolicyConfig) -> _CuttingStates:
-    """Phase 1: k-means on standardised [F_rms, S_ent], ``clf`` fitted to its labels, regimes by hardness."""
-    oc = np.stack([obs.f_rms, obs.s_ent], 1)
+def offline_transitions(ds: Dataset, observer: Observer, config: PolicyConfig) -> OfflineTransitions:
+    """A features dataset's transitions: o_t from the observer's dT_hat and the rows' F_rms and S_ent; the
+    action chosen after o_t is the one in force at the next state's window end; r_t is that window's eq. 9
+    (its MRR and the F_rms, dT_hat it produced). Non-finite values or too few rows raise ``DataError``."""
+    obs = _observations(ds, observer, config)
+    nxt, done = transitions(ds.frame, decision_stride(config.decision_period_s, ds.hop_s))
+    act_t, f_r, dT_r = obs.actions[nxt], obs.f_rms[nxt], obs.dT_hat[nxt]
+    r_phys = reward(act_t[:, 0], act_t[:, 2], f_r, dT_r, **reward_kwargs(config))
+    states = np.stack([obs.dT_hat, obs.f_rms, obs.s_ent], 1)
+    return OfflineTransitions(states, np.arange(len(states)), nxt, act_t, r_phys, done)
+
+
+def _cutting_states(clf: RegimeClassifier, data: OfflineTransitions, config: PolicyConfig) -> _CuttingStates:
+    """Phase 1: k-means on the transitions' standardised [F_rms, S_ent], ``clf`` fitted to its labels,
+    regimes by hardness; ``p`` is the classifier's for every state."""
+    if len(data) < config.clusters:
+        raise DataError(f"dataset has {len(data)} transitions, fewer than {config.clusters} clusters")
+    obs = data.obs
+    oc = np.stack([obs[:, 1], obs[:, 2]], 1)  # a C-order copy: the sums add as they always did (same bundles)
     oc_mean, oc_std = _standardise(oc)
     z = (oc - oc_mean) / oc_std
     _, labels, inertia = kmeans(z, config.clusters, seed=config.seed, n_init=config.kmeans_restarts)
     acc = fit_classifier(clf, z, labels, seed=config.seed, epochs=config.classifier_epochs)
+    z_all = (np.stack([data.states[:, 1], data.states[:, 2]], 1) - oc_mean) / oc_std
     with torch.inference_mode():
-        p = clf.probabilities(torch.as_tensor(z, dtype=torch.float32)).numpy()
-    f = obs.f_rms
+        p = clf.probabilities(torch.as_tensor(z_all, dtype=torch.float32)).numpy()
+    f = oc[:, 0]
     cluster_f_rms = np.array([f[labels == k].mean() if np.any(labels == k) else 0.0
                               for k in range(config.clusters)])
     hardness_order = np.argsort(cluster_f_rms, kind="stable")  # softest regime first
     return _CuttingStates(oc, oc_mean, oc_std, labels, inertia, acc, p, cluster_f_rms, hardness_order)
 
 
-def _transitions(ds: Dataset, obs: _Observations, states: _CuttingStates, config: PolicyConfig) -> _Transitions:
-    """Phase 2's transitions: belief b_t, the action chosen after o_t (the next state's row), its reward."""
-    o = np.stack([obs.dT_hat, obs.f_rms, obs.s_ent], 1)
-    o_mean, o_std = _standardise(o)
-    b = torch.as_tensor(np.concatenate([(o - o_mean) / o_std, states.p], 1), dtype=torch.float32)
-    nxt, done = transitions(ds.frame, decision_stride(config.decision_period_s, ds.hop_s))
-    # the action chosen after o_t is the one in force at the next state's window end; r_t is that window's
-    act_t, f_r, dT_r = obs.actions[nxt], obs.f_rms[nxt], obs.dT_hat[nxt]
-    a = torch.as_tensor(to_normalised(act_t, np.asarray(config.action_low), np.asarray(config.action_high)),
+def _transitions(data: OfflineTransitions, states: _CuttingStates, config: PolicyConfig) -> _Transitions:
+    """Phase 2's transitions: the belief of every state (o standardised over the transitions' own, and p),
+    the normalised actions and the scaled rewards."""
+    o_mean, o_std = _standardise(data.obs)
+    b = torch.as_tensor(np.concatenate([(data.states - o_mean) / o_std, states.p], 1), dtype=torch.float32)
+    a = torch.as_tensor(to_normalised(data.actions, np.asarray(config.action_low), np.asarray(config.action_high)),
                         dtype=torch.float32)
-    r_phys = reward(act_t[:, 0], act_t[:, 2], f_r, dT_r, config.w_eff, config.w_safe, config.f_max_n,
-                    config.dT_max_c, config.cutter_radius_mm)
-    r = torch.as_tensor(config.reward_scale * r_phys, dtype=torch.float32)
-    return _Transitions(b, a, r, r_phys, torch.as_tensor(nxt), torch.as_tensor(done), o_mean, o_std)
+    r = torch.as_tensor(config.reward_scale * data.rewards, dtype=torch.float32)
+    return _Transitions(b, a, r, data.rewards, torch.as_tensor(data.start), torch.as_tensor(data.nxt),
+                        torch.as_tensor(data.done), o_mean, o_std)
 
 
 def _train_iql(model: DualHeadIQL, data: _Transitions, hardness_order: np.ndarray, config: PolicyConfig,
@@ -241,9 +313,9 @@ def _train_iql(model: DualHeadIQL, data: _Transitions, hardness_order: np.ndarra
     curves = {"step": [], "value_loss": [], "critic_loss": [], "actor_loss": []}
     acc = torch.zeros(3)
     for step in range(1, config.steps + 1):
-        i = torch.randint(len(data.b), (config.batch_size,), generator=gen)
-        j = data.nxt[i]
-        acc += trainer.step(data.b[i], data.a[i], data.r[i], data.b[j], data.done[i])
+        i = torch.randint(len(data.a), (config.batch_size,), generator=gen)
+        s, j = data.start[i], data.nxt[i]
+        acc += trainer.step(data.b[s], data.a[i], data.r[i], data.b[j], data.done[i])
         if step % config.log_every == 0 or step == config.steps:
             vals = (acc / ((step - 1) % config.log_every + 1)).tolist()
             for key, v in zip(("value_loss", "critic_loss", "actor_loss"), vals):
@@ -256,41 +328,76 @@ def _train_iql(model: DualHeadIQL, data: _Transitions, hardness_order: np.ndarra
     return curves
 
 
+@dataclass(frozen=True)
+class OfflineSource:
+    """What a policy bundle records of the data it was trained on.
+
+    ``provenance``: config keys naming the data (``dataset_format``, ``dataset_manifest_sha256``: the
+    features dataset's; a Minari dataset adds its id and hash); ``observer_sha256``: the observer bundle
+    whose dT_hat the data already holds (a Minari dataset; None: computed here with ``--observer``)."""
+
+    feature_spec_hash: str
+    feature_spec: dict | None
+    provenance: dict
+    observer_sha256: str | None = None
+
+
+def open_source(config: PolicyConfig) -> tuple[OfflineSource, Callable[[Observer], OfflineTransitions]]:
+    """``config.dataset`` as a source and the function that gives its transitions (with the observer): a
+    features dataset (a folder with ``dataset.json``), else a Minari dataset (``training.minari_io``)."""
+    from training import minari_io
+
+    if minari_io.is_minari(config.dataset):
+        return minari_io.policy_source(config)
+    if not Path(config.dataset).exists():
+        raise DataError(f"no dataset.json in {config.dataset} (no such folder), and no Minari dataset of that "
+                        f"id under {minari_io.local_root()}")
+    ds = load_dataset(config.dataset)
+    source = OfflineSource(ds.feature_spec_hash, ds.manifest.get("feature_spec"),
+                           {"dataset_format": "features", "dataset_manifest_sha256": ds.manifest_sha256})
+    return source, lambda observer: offline_transitions(ds, observer, config)
+
+
 def run(config: PolicyConfig, progress: Callable[[dict], None] | None = None) -> dict:
     """Train the classifier and the IQL policy, write the bundle to ``config.out``; return metrics.json.
 
-    The work runs with ``config.threads`` PyTorch threads (None: the process's count) and its initial
-    weights are drawn after ``torch.manual_seed(config.seed)``; the process's thread count and random
-    generator are left as they were.
+    ``config.dataset`` is a features dataset or a Minari dataset (``training.minari_io``: the same
+    transitions, written by ``features export --format minari``). The work runs with ``config.threads``
+    PyTorch threads (None: the process's count) and its initial weights are drawn after
+    ``torch.manual_seed(config.seed)``; the process's thread count and random generator are left as they were.
     """
     check_target(Path(config.out), config.overwrite)
-    ds = load_dataset(config.dataset)
-    observer = load_observer(config.observer, expected_spec_hash=ds.feature_spec_hash)
+    source, load = open_source(config)
+    observer = load_observer(config.observer, expected_spec_hash=source.feature_spec_hash)
+    if source.observer_sha256 is not None and bundle_sha256(config.observer) != source.observer_sha256:
+        raise UsageError(f"{config.dataset} holds dT_hat of the observer bundle {source.observer_sha256[:12]}, "
+                         f"not of {config.observer}; pass that observer with --observer")
     with torch_threads(config.threads):
         with seeded_torch(config.seed):  # the initial weights: the classifier's, then the IQL networks'
             clf = RegimeClassifier(config.clusters, config.classifier_hidden)
             model = DualHeadIQL(config.clusters, tuple(config.hidden))
-        obs = _observations(ds, observer, config)
-        states = _cutting_states(clf, obs, config)
-        data = _transitions(ds, obs, states, config)
+        offline = load(observer)
+        states = _cutting_states(clf, offline, config)
+        data = _transitions(offline, states, config)
         curves = _train_iql(model, data, states.hardness_order, config, progress)
-        return _write_policy(config, ds, observer, clf, model, states, data, curves)
+        return _write_policy(config, source, observer, clf, model, states, data, curves)
 
 
-def _write_policy(config: PolicyConfig, ds: Dataset, observer: Observer, clf: RegimeClassifier,
+def _write_policy(config: PolicyConfig, source: OfflineSource, observer: Observer, clf: RegimeClassifier,
                   model: DualHeadIQL, states: _CuttingStates, data: _Transitions, curves: dict) -> dict:
     """Offline evaluation, then the bundle (config, weights, normalisation, metrics, report); returns metrics."""
     low, high = np.asarray(config.action_low), np.asarray(config.action_high)
     model.eval()
+    b = data.b_start
     with torch.inference_mode():
-        pi = model.actor(data.b)
-        q_pi, q_beta = model.q_min(data.b, pi).numpy(), model.q_min(data.b, data.a).numpy()
+        pi = model.actor(b)
+        q_pi, q_beta = model.q_min(b, pi).numpy(), model.q_min(b, data.a).numpy()
     mean_act = to_physical(pi.double().numpy(), low, high).mean(0)
     constant = {k: float(v) for k, v in zip(ACTION_LAYOUT, mean_act)}
-    cfg = {**dataclasses.asdict(config), "kind": "policy", "feature_spec_hash": ds.feature_spec_hash,
-           "dataset_manifest_sha256": ds.manifest_sha256, "constant_action": constant,
+    cfg = {**dataclasses.asdict(config), "kind": "policy", "feature_spec_hash": source.feature_spec_hash,
+           **source.provenance, "constant_action": constant,
            "observer_dataset_manifest_sha256": observer.config.get("dataset_manifest_sha256"),
-           "belief_layout": ["dT_hat", "f_rms", "s_ent"] + [f"p_{k}" for k in range(config.clusters)],
+           "belief_layout": list(OBS_LAYOUT) + [f"p_{k}" for k in range(config.clusters)],
            "action_layout": list(ACTION_LAYOUT)}
     norm = {"oc_mean": states.oc_mean, "oc_std": states.oc_std, "obs_mean": data.o_mean, "obs_std": data.o_std,
             "action_low": low, "action_high": high, "reward_scale": config.reward_scale}
@@ -299,7 +406,7 @@ def _write_policy(config: PolicyConfig, ds: Dataset, observer: Observer, clf: Re
                "depth_per_cluster_mm": depth.tolist(), "cluster_sizes": np.bincount(states.labels).tolist(),
                "cluster_mean_f_rms_n": states.cluster_f_rms.tolist(),
                "hardness_order": states.hardness_order.tolist(), "kmeans_inertia": states.inertia,
-               "classifier_accuracy": states.classifier_accuracy, "n_transitions": len(data.b),
+               "classifier_accuracy": states.classifier_accuracy, "n_transitions": len(data.a),
                "steps": config.steps, "mean_reward": float(data.r_phys.mean()), "curves": curves}
     state = {f"classifier.{k}": v for k, v in clf.state_dict().items()}
     state.update(model.state_dict())
@@ -309,5 +416,5 @@ def _write_policy(config: PolicyConfig, ds: Dataset, observer: Observer, clf: Re
             report.policy_report(folder, metrics, curves, states.oc, states.labels, q_pi, q_beta)
 
     write_bundle(config.out, config=cfg, state=state, normalisation=norm, metrics=metrics,
-                 feature_spec=ds.manifest.get("feature_spec"), overwrite=config.overwrite, extra=extra)
+                 feature_spec=source.feature_spec, overwrite=config.overwrite, extra=extra)
     return metrics
