@@ -75,16 +75,24 @@ def default_id(dataset: str | Path) -> str:
     return f"{NAMESPACE}/{name}-v0"
 
 
-def check_id(dataset_id: str) -> str:
-    """``dataset_id`` if it follows Minari's ``(namespace/)name-v<version>``; else ``UsageError``."""
-    from minari.dataset.minari_dataset import parse_dataset_id
+_ID = re.compile(r"(?:[\w-]+/)*[\w-]+-v\d+")
+"""Minari's dataset ids as its documentation gives them: ``(namespace/)name-v<version>``, the namespace
+itself possibly nested (``rlmacro/ribline``)."""
 
-    try:
-        if parse_dataset_id(dataset_id)[2] is None:
-            raise ValueError("no version")
-    except (ValueError, TypeError):
+
+def check_id(dataset_id: str) -> str:
+    """``dataset_id`` if it follows Minari's ``(namespace/)name-v<version>``; else ``UsageError``.
+
+    >>> check_id("rlmacro/ribline/ribs-v0")
+    'rlmacro/ribline/ribs-v0'
+    >>> check_id("ribs")
+    Traceback (most recent call last):
+    ...
+    training.errors.UsageError: dataset id 'ribs' is not a Minari id (namespace/name-v<version>, e.g. rlmacro/ribline/ribs-v0)
+    """
+    if not isinstance(dataset_id, str) or not _ID.fullmatch(dataset_id):
         raise UsageError(f"dataset id {dataset_id!r} is not a Minari id (namespace/name-v<version>, "
-                         "e.g. rlmacro/ribline/ribs-v0)") from None
+                         "e.g. rlmacro/ribline/ribs-v0)")
     return dataset_id
 
 
