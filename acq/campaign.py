@@ -11,17 +11,18 @@ Every session is a line of its own across the rib: session i on a specimen cuts 
 ``first_transect + i``. A burr serves ``tool_life`` sessions of one specimen and is then replaced: the
 first session on a new burr records a ``tool_change`` event, and each session starts with the volume
 the burr removed in the sessions before it (``protocol.tool`` in the manifest). The sessions of one burr
-run in order in one worker; different burrs run in parallel.
+run in order in one task; different burrs run in parallel (local processes or Ray, ``schemas.executor``).
 """
 
 from __future__ import annotations
 
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Callable
 
 from schemas import SessionFormatError, load_manifest, write_json_atomic
+from schemas.errors import SuiteError
+from schemas.executor import ExecutorConfig, TaskCounts, executor_session, map_tasks
 from schemas.rig import paper_grid
 
 from .recorder import RecordConfig, ScheduleStep, UsageError, record, rig_for, validate_config
@@ -141,29 +142,31 @@ def _chain(runs: list[RecordConfig]) -> list[tuple[str, str]]:
     return out
 
 
-def run_campaign(cfg: CampaignConfig, on_done: Callable[[str, str], None] | None = None) -> dict[str, str]:
-    """Record every planned session that is not already complete. Returns session id -> status."""
+def run_campaign(cfg: CampaignConfig, on_done: Callable[[str, str], None] | None = None,
+                 executor: ExecutorConfig | None = None,
+                 on_tasks: Callable[[TaskCounts], None] | None = None) -> dict[str, str]:
+    """Record every planned session that is not already complete. Returns session id -> status.
+
+    Each burr's chain of sessions is one task of ``executor`` (default: ``cfg.workers`` local processes);
+    ``on_tasks`` sees the tasks done, running and failed. A chain that a Ray worker's death cut short
+    runs again: its complete sessions are kept, the unfinished one is recorded again."""
+    executor = executor or ExecutorConfig(workers=cfg.workers)
     runs = plan(cfg)
     for rc in runs:  # validate everything before recording anything
         validate_config(rc)
         rig_for(rc)
-    Path(cfg.out).mkdir(parents=True, exist_ok=True)
     results: dict[str, str] = {}
-
-    def done(pairs):
-        for sid, status in pairs:
-            results[sid] = status
-            if on_done:
-                on_done(sid, status)
-
     chains = sorted(_tool_chains(runs), key=len, reverse=True)  # longest first: the workers finish together
-    if cfg.workers <= 1:
-        for chain in chains:
-            done(_chain(chain))
-    else:
-        with ProcessPoolExecutor(max_workers=cfg.workers) as pool:
-            for fut in as_completed([pool.submit(_chain, c) for c in chains]):
-                done(fut.result())
+    with executor_session(executor):
+        Path(cfg.out).mkdir(parents=True, exist_ok=True)
+        for _, outcome in map_tasks(_chain, chains, executor, faults=(SuiteError,), progress=on_tasks,
+                                    label=lambda c: c[0].tool_id):
+            if isinstance(outcome, BaseException):
+                raise outcome
+            for sid, status in outcome:
+                results[sid] = status
+                if on_done:
+                    on_done(sid, status)
     write_json_atomic(Path(cfg.out) / "campaign.json",
                       {"grid": cfg.grid, "specimens": list(cfg.specimens), "seed": cfg.seed,
                        "twin_profile": cfg.twin_profile, "tool_life": cfg.tool_life,

@@ -11,7 +11,7 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from schemas.cli import LazyProgress, suite_group, usage_errors
+from schemas.cli import LazyProgress, executor_config, executor_options, suite_group, usage_errors
 from schemas.errors import DataError, UsageError
 from twin.profile import PROFILES as TWIN_PROFILES
 
@@ -134,15 +134,19 @@ def _record_with_progress(cfg: RecordConfig, view=None):
 @click.option("--tool-life", type=click.IntRange(min=1), default=10, show_default=True,
               help="Sessions per burr; a new burr is a tool_change event.")
 @click.option("--twin-profile", type=click.Choice(["realistic", "ideal"]), default="realistic", show_default=True)
+@executor_options
 def campaign_cmd(grid, specimens, out, seed, workers, duration, limit, every, hold, first_transect, tool_life,
-                 twin_profile):
+                 twin_profile, executor, ray_address, retries):
     """Record a grid of runs on every specimen; already complete sessions are kept (resumable).
 
     \b
     Examples:
       acq campaign --grid paper --specimens rib-01,rib-02,rib-03 --out data/sessions --workers 2
       acq campaign --grid random --limit 30 --specimens rib-01,rib-02 --out data/sessions-random
+      acq campaign --grid paper --out /shared/sessions --executor ray --ray-address head:6379 --workers 32
     """
+    from schemas.executor import executor_session
+
     from .campaign import CampaignConfig, plan, run_campaign
 
     try:
@@ -155,9 +159,13 @@ def campaign_cmd(grid, specimens, out, seed, workers, duration, limit, every, ho
                              every=every, hold_s=hold_s, first_transect=first_transect, tool_life=tool_life,
                              twin_profile=twin_profile)
         total = len(plan(cfg))
-    with LazyProgress(TextColumn("[bold]campaign"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
-                      TextColumn("{task.description}"), TimeElapsedColumn(), console=err, total=total) as bar:
-        results = run_campaign(cfg, lambda sid, st: bar.update(advance=1, description=sid))
+    ex = executor_config(executor, workers, ray_address, retries)
+    with executor_session(ex), LazyProgress(
+            TextColumn("[bold]campaign"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
+            TextColumn("{task.description}"), TextColumn("{task.fields[tasks]}"), TimeElapsedColumn(), console=err,
+            total=total, tasks="") as bar:
+        results = run_campaign(cfg, lambda sid, st: bar.update(advance=1, description=sid), executor=ex,
+                               on_tasks=lambda c: bar.update(tasks=c.describe()))
     failed = {k: v for k, v in results.items() if not v.startswith("complete")}
     err.print(f"{len(results) - len(failed)} of {len(results)} sessions complete in {out}")
     for k, v in failed.items():

@@ -12,8 +12,8 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import Callable
 
@@ -22,6 +22,7 @@ import polars as pl
 
 from schemas import SOFTWARE_VERSION, SessionFormatError, open_session, write_json_atomic
 from schemas.align import asof
+from schemas.executor import ExecutorConfig, TaskCounts, executor_session, map_tasks
 
 from .batch import extract_batch
 from .spec import FeatureSpec
@@ -125,24 +126,15 @@ def _build_one(folder: str, out: str, spec_dict: dict) -> tuple[str, str, int, d
     return df["session_id"][0], str(final.relative_to(out)), df.height, info
 
 
-def _run_all(todo, out: str, spec_dict: dict, workers: int):
-    """Yield ``(item, result or exception)`` for each session, in worker processes when ``workers > 1``."""
-    if workers <= 1:
-        for item in todo:
-            try:
-                yield item, _build_one(str(item[0]), out, spec_dict)
-            except Exception as exc:  # noqa: BLE001 - the caller sorts data faults from bugs
-                yield item, exc
-        return
-    with ProcessPoolExecutor(max_workers=workers) as pool:
-        futs = {pool.submit(_build_one, str(item[0]), out, spec_dict): item for item in todo}
-        for fut in as_completed(futs):
-            exc = fut.exception()
-            yield futs[fut], exc if exc is not None else fut.result()
+def build_dataset(cfg: BuildConfig, on_progress: Callable[[str, str], None] | None = None,
+                  executor: ExecutorConfig | None = None,
+                  on_tasks: Callable[[TaskCounts], None] | None = None) -> BuildReport:
+    """Build or update the dataset at ``cfg.out`` from every session under ``cfg.sessions``.
 
-
-def build_dataset(cfg: BuildConfig, on_progress: Callable[[str, str], None] | None = None) -> BuildReport:
-    """Build or update the dataset at ``cfg.out`` from every session under ``cfg.sessions``."""
+    Each session to build is one task of ``executor`` (default: ``cfg.workers`` local processes);
+    ``on_tasks`` sees the tasks done, running and failed. A session whose data is at fault is skipped
+    (never retried)."""
+    executor = executor or ExecutorConfig(workers=cfg.workers)
     spec = cfg.spec
     spec_hash = spec.hash()
     out = Path(cfg.out)
@@ -186,17 +178,21 @@ def build_dataset(cfg: BuildConfig, on_progress: Callable[[str, str], None] | No
         report.latency_s[folder.name] = info["latency_s"]
 
     errors = (SessionFormatError, ValueError, KeyError, OSError)
-    for (f, digest), outcome in _run_all(todo, str(out), spec.to_dict(), cfg.workers):
-        if isinstance(outcome, errors):
-            report.skipped[f.name] = str(outcome)
-            status = "skipped"
-        elif isinstance(outcome, BaseException):
-            raise outcome
-        else:
-            done(f, digest, outcome)
-            status = "built"
-        if on_progress:
-            on_progress(f.name, status)
+    task = partial(_build_one, out=str(out), spec_dict=spec.to_dict())
+    digests = {str(f): (f, digest) for f, digest in todo}
+    with executor_session(executor):
+        for folder, outcome in map_tasks(task, digests, executor, faults=errors, progress=on_tasks, label=Path):
+            f, digest = digests[folder]
+            if isinstance(outcome, errors):
+                report.skipped[f.name] = str(outcome)
+                status = "skipped"
+            elif isinstance(outcome, BaseException):
+                raise outcome
+            else:
+                done(f, digest, outcome)
+                status = "built"
+            if on_progress:
+                on_progress(f.name, status)
     manifest = {
         "format": DATASET_FORMAT,
         "software_version": SOFTWARE_VERSION,

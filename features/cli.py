@@ -10,7 +10,14 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from schemas.cli import LazyProgress, error_message, suite_group, usage_errors
+from schemas.cli import (
+    LazyProgress,
+    error_message,
+    executor_config,
+    executor_options,
+    suite_group,
+    usage_errors,
+)
 from schemas.errors import DataError, UsageError
 
 err = Console(stderr=True, soft_wrap=True)
@@ -33,14 +40,18 @@ def main() -> None:
 @click.option("--spec", "spec_file", type=click.Path(path_type=Path), default=None,
               help="FeatureSpec JSON [default: 100 ms windows, 50 ms hop, all descriptors].")
 @click.option("--workers", type=int, default=1, show_default=True, help="Parallel processes.")
-def build_cmd(sessions, out, spec_file, workers):
+@executor_options
+def build_cmd(sessions, out, spec_file, workers, executor, ray_address, retries):
     """Turn a folder of sessions into one dataset (incremental: unchanged sessions are kept).
 
     \b
     Examples:
       features build data/sessions --out data/datasets/ribs
       features build data/sessions --out data/datasets/ribs-hann --spec hann.json --workers 2
+      features build /shared/sessions --out /shared/datasets/ribs --executor ray --ray-address head:6379 --workers 32
     """
+    from schemas.executor import executor_session
+
     from .build import BuildConfig, build_dataset, find_sessions
     from .spec import FeatureSpec
 
@@ -55,10 +66,12 @@ def build_cmd(sessions, out, spec_file, workers):
         raise UsageError(f"no sessions (folders with session.json) under {sessions}")
     with usage_errors():
         cfg = BuildConfig(sessions=Path(sessions), out=Path(out), spec=spec, workers=max(1, workers))
-    with usage_errors(), LazyProgress(TextColumn("[bold]features"), BarColumn(), MofNCompleteColumn(),
-                                      TextColumn("{task.description}"), TimeElapsedColumn(), console=err,
-                                      total=total) as bar:
-        report = build_dataset(cfg, lambda name, st: bar.update(advance=1, description=f"{st} {name}"))
+    ex = executor_config(executor, workers, ray_address, retries)
+    with executor_session(ex), usage_errors(), LazyProgress(
+            TextColumn("[bold]features"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.description}"),
+            TextColumn("{task.fields[tasks]}"), TimeElapsedColumn(), console=err, total=total, tasks="") as bar:
+        report = build_dataset(cfg, lambda name, st: bar.update(advance=1, description=f"{st} {name}"), executor=ex,
+                               on_tasks=lambda c: bar.update(tasks=c.describe()))
     err.print(f"{len(report.built)} built, {len(report.kept)} unchanged, {len(report.skipped)} skipped; "
               f"{report.rows:,} rows in {out}", highlight=False)
     if report.latency_s:

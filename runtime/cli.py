@@ -13,7 +13,7 @@ from pathlib import Path
 import click
 
 from acq.live import live_options, live_view, parse_live
-from schemas.cli import error_message, suite_group, usage_errors
+from schemas.cli import error_message, executor_config, executor_options, suite_group, usage_errors
 from schemas.errors import DataError, UsageError
 
 from .config import ServoConfig, TrialConfig
@@ -206,9 +206,10 @@ def compare(trials_dir, constant_dir, protocol, as_json, figures):
 @click.option("--twin-profile", type=click.Choice(["realistic", "ideal"]), default="realistic", show_default=True)
 @click.option("--max-duration", type=float, default=None, help="Time limit per trial [s].")
 @click.option("--overwrite", is_flag=True, help="Run every trial again (finished trials are reused otherwise).")
+@executor_options
 @live_options
 def eval_(specimens, population, kind, prefix, policy_path, observer_path, out, baseline, safety_filter, workers,
-          seed, twin_profile, max_duration, overwrite, live, live_allow_remote):
+          seed, twin_profile, max_duration, overwrite, executor, ray_address, retries, live, live_allow_remote):
     """Evaluate the learned policy against constant baselines over specimens (the unit of replication).
 
     One trial per specimen and policy; paired statistics over specimens (bootstrap 95 % CI of the mean
@@ -223,7 +224,11 @@ def eval_(specimens, population, kind, prefix, policy_path, observer_path, out, 
           --out data/eval --baseline both
       runtime eval --population 4 --kind skull --prefix S --policy models/policy --observer models/observer \\
           --out data/eval-skull
+      runtime eval --population 64 --kind rib --prefix P --policy /shared/models/policy \\
+          --observer /shared/models/observer --out /shared/eval-P --executor ray --ray-address head:6379 --workers 32
     """
+    from schemas.executor import executor_session
+
     from . import evaluate
 
     ids = _eval_specimens(specimens, population, kind, prefix)
@@ -236,9 +241,11 @@ def eval_(specimens, population, kind, prefix, policy_path, observer_path, out, 
     for p, name in ((policy_path, "--policy"), (observer_path, "--observer")):
         if not Path(p).is_dir():
             raise UsageError(f"{name} {p} is not a bundle folder")
+    ex = executor_config(executor, workers, ray_address, retries)
     address = parse_live(live, live_allow_remote) if live is not None else None
-    with live_view(address) as view:  # with a view, every trial runs in this process (whatever --workers)
-        result = evaluate.run(cfg, progress=_show_eval_trial, live=view)
+    with executor_session(ex), live_view(address) as view:  # with a view, every trial runs in this process
+        result = evaluate.run(cfg, progress=_show_eval_trial, live=view, executor=ex,
+                              on_tasks=lambda c: click.echo(c.describe(), err=True))
     failed = [f"trial {f['policy']}/{f['session']}: {f['fault'] if f['fault'] is not None else f['session_status']}"
               for f in result["failed"]] + [f"trial {e['policy']}/{e['session']}: {e['error']}" for e in result["errors"]]
     for line in failed:

@@ -21,8 +21,9 @@ Output folder (``EvalConfig.out``)::
     figures/paired_<baseline>.png, figures/forest.png
 
 A trial whose folder already has a ``summary.json`` from the same configuration is reused; with
-``overwrite`` every trial runs again. With ``workers`` > 1 specimens run in parallel processes (each
-loads the bundles once); the results do not depend on the number of workers.
+``overwrite`` every trial runs again. With ``workers`` > 1, or on Ray (``schemas.executor``), specimens run
+in parallel processes (each loads the bundles once); the results do not depend on the number of workers
+or the executor.
 """
 
 from __future__ import annotations
@@ -31,15 +32,17 @@ import json
 import math
 import os
 import re
-from concurrent.futures import ProcessPoolExecutor, as_completed
+import shutil
 from dataclasses import asdict, dataclass
+from functools import partial
 from multiprocessing import get_context
 from pathlib import Path
 
 import numpy as np
 
 from schemas.cli import error_message
-from schemas.errors import DataError, UsageError, check_path_component
+from schemas.errors import DataError, SuiteError, UsageError, check_path_component
+from schemas.executor import ExecutorConfig, TaskCounts, executor_session, map_tasks
 from schemas.manifest import MANIFEST_NAME, write_json_atomic
 
 from .config import TWIN_PROFILES, TrialConfig
@@ -256,7 +259,7 @@ def run_specimen(cfg: EvalConfig, bundles, specimen: str, live=None) -> list[dic
 
 
 _WORKER: dict = {}
-"""A worker process's bundles (set by :func:`_init_worker`, only in processes the pool starts)."""
+"""A worker process's bundles (set by :func:`_init_worker`, only in the pool's or Ray's worker processes)."""
 
 
 def _init_worker(cfg: EvalConfig) -> None:
@@ -269,30 +272,50 @@ def _work(cfg: EvalConfig, specimen: str) -> list[dict]:
     return run_specimen(cfg, _WORKER["bundles"], specimen)
 
 
-def run_trials(cfg: EvalConfig, bundles, progress=None, live=None) -> list[dict]:
-    """Every trial's record, in specimen order whatever ``cfg.workers``; ``progress(record)`` once per
-    finished trial (with several workers, as each specimen's trials finish). ``live`` (a live view) runs
-    every trial in this process, whatever ``cfg.workers``."""
-    if cfg.workers == 1 or len(cfg.specimens) == 1 or live is not None:
+def _work_again(cfg: EvalConfig, specimen: str) -> list[dict]:
+    """:func:`_work` for a task that may be a retry: a trial folder without ``summary.json`` is the one a
+    killed attempt left (:func:`check_unfinished` refused any before the first task), so it is replaced."""
+    for policy in ("learned", *cfg.baselines):
+        folder = Path(cfg.trial_config(specimen, policy).out) / cfg.session_id(specimen, policy)
+        if folder.is_dir() and not (folder / SUMMARY).is_file():
+            shutil.rmtree(folder)
+    return _work(cfg, specimen)
+
+
+def run_trials(cfg: EvalConfig, bundles, progress=None, live=None, executor: ExecutorConfig | None = None,
+               on_tasks=None) -> list[dict]:
+    """Every trial's record, in specimen order whatever the executor; ``progress(record)`` once per
+    finished trial (with several workers, as each specimen's trials finish). One specimen's trials are
+    one task of ``executor`` (default: ``cfg.workers`` local processes; each worker loads the bundles
+    once); ``on_tasks(TaskCounts)`` sees the tasks done, running and failed. ``live`` (a live view) runs
+    every trial in this process, whatever the executor."""
+    executor = executor or ExecutorConfig(workers=cfg.workers)
+    n = len(cfg.specimens)
+    if live is not None or (executor.kind == "local" and (executor.workers == 1 or n == 1)):
         out = []
-        for s in cfg.specimens:
+        for i, s in enumerate(cfg.specimens):
+            if on_tasks:
+                on_tasks(TaskCounts(i, 1, 0, n))
             for rec in run_specimen(cfg, bundles, s, live):
                 out.append(rec)
                 if progress:
                     progress(rec)
+        if on_tasks:
+            on_tasks(TaskCounts(n, 0, 0, n))
         return out
+    if executor.kind == "ray":
+        check_unfinished(cfg)
     done: dict[str, list[dict]] = {}
-    pool = ProcessPoolExecutor(max_workers=min(cfg.workers, len(cfg.specimens)), mp_context=get_context("spawn"),
-                               initializer=_init_worker, initargs=(cfg,))
-    try:
-        futures = {pool.submit(_work, cfg, s): s for s in cfg.specimens}
-        for fut in as_completed(futures):
-            done[futures[fut]] = fut.result()
-            for rec in done[futures[fut]]:
+    task = partial(_work_again if executor.kind == "ray" else _work, cfg)
+    with executor_session(executor):
+        for specimen, outcome in map_tasks(task, cfg.specimens, executor, faults=(SuiteError,), initializer=_init_worker,
+                                           initargs=(cfg,), mp_context=get_context("spawn"), progress=on_tasks):
+            if isinstance(outcome, BaseException):
+                raise outcome
+            done[specimen] = outcome
+            for rec in outcome:
                 if progress:
                     progress(rec)
-    finally:
-        pool.shutdown(wait=True, cancel_futures=True)
     return [rec for s in cfg.specimens for rec in done[s]]
 
 
@@ -398,15 +421,16 @@ def check_unfinished(cfg: EvalConfig) -> None:
                          "it, or use --overwrite to run every trial again")
 
 
-def run(cfg: EvalConfig, progress=None, live=None) -> dict:
+def run(cfg: EvalConfig, progress=None, live=None, executor: ExecutorConfig | None = None, on_tasks=None) -> dict:
     """Run (or resume) the evaluation: every trial, then ``eval.json``, ``eval.md`` and the figures under
-    ``cfg.out``. Returns ``eval.json``'s content; trials that failed are in its ``failed`` and ``errors``."""
+    ``cfg.out``. Returns ``eval.json``'s content; trials that failed are in its ``failed`` and ``errors``.
+    ``executor`` and ``on_tasks``: :func:`run_trials`."""
     from .trial import load_bundles
 
     check_out(cfg)
     check_unfinished(cfg)
     bundles = load_bundles(cfg.trial_config(cfg.specimens[0], "learned"))  # refuses bad bundles before any trial
-    result = _no_nan(evaluation(cfg, run_trials(cfg, bundles, progress, live)))
+    result = _no_nan(evaluation(cfg, run_trials(cfg, bundles, progress, live, executor, on_tasks)))
     write_outputs(cfg, result)
     return result
 

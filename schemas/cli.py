@@ -186,3 +186,24 @@ class LazyProgress:
     def __exit__(self, *exc) -> None:
         if self._bar is not None:
             self._bar.stop()
+
+
+def executor_options(command):
+    """``--executor local|ray``, ``--ray-address ADDR`` and ``--retries N`` (``schemas.executor``) on a
+    command that also has ``--workers``; :func:`executor_config` turns them into an ``ExecutorConfig``."""
+    command = click.option("--retries", type=click.IntRange(min=0), default=2, show_default=True,
+                           help="Ray: extra attempts of a task whose worker died or that crashed (bad data is "
+                                "reported, never retried).")(command)
+    command = click.option("--ray-address", default=None, metavar="ADDR",
+                           help="With --executor ray: the cluster to join (HOST:PORT of `ray start --head`, or "
+                                "auto) [default: start a local Ray of --workers CPUs].")(command)
+    return click.option("--executor", type=click.Choice(["local", "ray"]), default="local", show_default=True,
+                        help="Run the tasks in local processes or on Ray (pip install -e '.[ray]'); with ray, "
+                             "--workers is the tasks running at once.")(command)
+
+
+def executor_config(executor: str, workers: int, ray_address: str | None, retries: int):
+    """The ``ExecutorConfig`` of :func:`executor_options`' values (``UsageError`` on a bad combination)."""
+    from .executor import ExecutorConfig
+
+    return ExecutorConfig(kind=executor, workers=max(1, workers), ray_address=ray_address, retries=retries)

@@ -44,3 +44,47 @@ def idle_machine():
     load, cores = os.getloadavg()[0], os.cpu_count() or 1
     if load / cores > 0.6:
         pytest.skip(f"wall-clock real-time test on a busy machine: 1-minute load {load:.1f} on {cores} cores")
+
+
+@pytest.fixture(scope="session")
+def ray_cluster():
+    """A Ray head of 2 CPUs on this machine (``ray start --head --block``, its own temp dir) -> its address,
+    which the tests' ``--ray-address`` joins as a driver joins a cluster. Shared by the tests marked
+    ``xdist_group("ray")`` (one test process); stopped by ending that one ``ray start`` process."""
+    import shutil
+    import socket
+    import subprocess
+    import sys
+    import tempfile
+    import time
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    temp = tempfile.mkdtemp(prefix="rt-ray-", dir="/tmp")  # short: Ray's socket paths must stay < 108 bytes
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(root), os.environ.get("PYTHONPATH", "")]),
+           "RAY_USAGE_STATS_ENABLED": "0"}
+    head = subprocess.Popen([str(Path(sys.executable).with_name("ray")), "start", "--head", "--block", "--num-cpus",
+                             "2", f"--port={port}", "--include-dashboard=false", f"--temp-dir={temp}"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env, cwd=root)
+    try:
+        deadline = time.monotonic() + 60
+        while True:
+            try:
+                socket.create_connection(("127.0.0.1", port), timeout=1).close()
+                break
+            except OSError:
+                if head.poll() is not None or time.monotonic() > deadline:
+                    raise RuntimeError(f"the Ray head did not start (exit {head.poll()})") from None
+                time.sleep(0.2)
+        yield f"127.0.0.1:{port}"
+    finally:
+        head.terminate()
+        try:
+            head.wait(30)
+        except subprocess.TimeoutExpired:
+            head.kill()
+            head.wait()
+        shutil.rmtree(temp, ignore_errors=True)

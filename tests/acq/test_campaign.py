@@ -1,5 +1,9 @@
+import hashlib
 import json
+from pathlib import Path
 
+import polars as pl
+import pytest
 from click.testing import CliRunner
 
 from acq.cli import main as acq_cli
@@ -95,3 +99,88 @@ def test_each_session_cuts_its_own_line_and_a_burr_carries_its_wear(tmp_path):
     kinds = [open_session(tmp_path / i).events["kind"].to_list() for i in ids]
     assert ["tool_change" in k for k in kinds] == [True, False, True]
     assert all("tare" in k for k in kinds)
+
+
+WALL_CLOCK = ("start_ns", "stop_ns", "clock", "files")
+"""Manifest fields that hold the wall clock (``files``: digests of files whose times are wall-clock based)."""
+
+
+def session_digest(folder: Path) -> dict[str, str]:
+    """Every Parquet table's content (``*_ns`` columns relative to the session's start) and the manifest
+    without its wall-clock fields and output folder: equal for two recordings of the same session."""
+    m = json.loads((folder / "session.json").read_text())
+    out = {}
+    for p in sorted(folder.glob("*.parquet")):
+        df = pl.read_parquet(p)
+        df = df.with_columns(pl.col(c) - m["start_ns"] for c in df.columns if c.endswith("_ns"))
+        out[p.name] = str(df.schema) + hashlib.sha256(df.hash_rows(seed=0).to_numpy().tobytes()).hexdigest()
+    m = {k: v for k, v in m.items() if k not in WALL_CLOCK}
+    m["devices"]["daq"].pop("t_first_ns")
+    m["software"]["config"].pop("out")
+    return {**out, "session.json": json.dumps(m, sort_keys=True)}
+
+
+def campaign_digest(out: Path) -> dict[str, dict[str, str]]:
+    return {p.parent.name: session_digest(p.parent) for p in sorted(out.glob("*/session.json"))}
+
+
+@pytest.mark.xdist_group("ray")
+def test_a_campaign_on_ray_records_what_the_local_one_does_through_a_killed_worker_and_a_resume(
+        tmp_path, ray_cluster):
+    from schemas.executor import ExecutorConfig, executor_session
+
+    args = ["campaign", "--specimens", "rib-01,rib-02", "--duration", "1", "--limit", "2", "--tool-life", "1",
+            "--workers", "2"]
+    r = CliRunner().invoke(acq_cli, args + ["--out", str(tmp_path / "local")])
+    assert r.exit_code == 0, r.output
+    local = campaign_digest(tmp_path / "local")
+    assert len(local) == 4
+    ray = ExecutorConfig("ray", 2, ray_cluster, retries=1)
+    with executor_session(ray):  # one connection (and its workers) for the three runs below
+        _on_ray(tmp_path, args + ["--executor", "ray", "--ray-address", ray_cluster], ray, local)
+
+
+def _on_ray(tmp_path: Path, args: list[str], ray, local: dict) -> None:
+    from acq.campaign import CampaignConfig, _tool_chains, plan
+    from schemas.executor import map_tasks
+
+    r = CliRunner().invoke(acq_cli, args + ["--out", str(tmp_path / "ray")])
+    assert r.exit_code == 0, r.output
+    assert campaign_digest(tmp_path / "ray") == local
+    assert (tmp_path / "ray" / "campaign.json").read_text() == (tmp_path / "local" / "campaign.json").read_text()
+
+    # a worker killed half way through a session: the retried task records that session again
+    victim, seen = sorted(local)[1], tmp_path / "killed-at"
+
+    def dying(chain):  # a local function (Ray pickles it by value): a test hook, outside the library
+        import os
+        import signal
+        from dataclasses import replace
+
+        from acq.campaign import _chain
+        from acq.recorder import record
+
+        def kill(_):
+            seen.write_text(json.loads((Path(chain[0].out) / victim / "session.json").read_text())["status"])
+            os.kill(os.getpid(), signal.SIGKILL)
+
+        if chain[0].session_id == victim and not seen.exists():
+            record(replace(chain[0], overwrite=True), progress=kill)
+        return _chain(chain)
+
+    chains = _tool_chains(plan(CampaignConfig(out=tmp_path / "killed", specimens=("rib-01", "rib-02"), duration_s=1.0,
+                                              limit=2, tool_life=1)))
+    outcomes = [o for _, o in map_tasks(dying, chains, ray)]
+    assert seen.read_text() == "recording" and sorted(sid for o in outcomes for sid, _ in o) == sorted(local)
+    assert campaign_digest(tmp_path / "killed") == local
+
+    # a campaign stopped midway (a session left recording, a table cut short) resumes on Ray as locally
+    folder = tmp_path / "ray" / victim
+    m = json.loads((folder / "session.json").read_text())
+    (folder / "session.json").write_text(json.dumps({**m, "status": "recording"}))
+    (folder / "force.parquet").write_bytes((folder / "force.parquet").read_bytes()[:1000])
+    r = CliRunner().invoke(acq_cli, args + ["--out", str(tmp_path / "ray")])
+    assert r.exit_code == 0, r.output
+    status = json.loads((tmp_path / "ray" / "campaign.json").read_text())["sessions"]
+    assert status[victim] == "complete" and sum(v == "complete (kept)" for v in status.values()) == 3
+    assert campaign_digest(tmp_path / "ray") == local

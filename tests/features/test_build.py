@@ -84,3 +84,19 @@ def test_other_spec_into_the_same_dataset_is_refused(dataset, rib_cuts):
     out, _ = dataset
     with pytest.raises(ValueError, match="FeatureSpec"):
         build_dataset(BuildConfig(sessions=rib_cuts, out=out, spec=FeatureSpec(hop_s=0.1)))
+
+
+@pytest.mark.xdist_group("ray")
+def test_a_build_on_ray_writes_the_rows_and_manifest_of_the_local_one(rib_cuts, tmp_path, ray_cluster):
+    sessions = tmp_path / "sessions"
+    for name in ("cut-a", "cut-b"):
+        shutil.copytree(rib_cuts / name, sessions / name)
+    shutil.copytree(rib_cuts / "cut-b", sessions / "broken")
+    (sessions / "broken" / "audio.parquet").write_bytes(b"not parquet")  # a data fault: skipped, not retried
+    for name, extra in (("local", []), ("ray", ["--executor", "ray", "--ray-address", ray_cluster, "--workers", "2"])):
+        r = CliRunner().invoke(features_cli, ["build", str(sessions), "--out", str(tmp_path / name), *extra])
+        assert r.exit_code == 1 and "skipped broken" in r.output.replace("[yellow]", ""), r.output
+    (m_local, rows_local), (m_ray, rows_ray) = load_dataset(tmp_path / "local"), load_dataset(tmp_path / "ray")
+    assert m_ray == m_local and list(m_ray["inputs"]) == ["cut-a", "cut-b"] and "broken" in m_ray["skipped"]
+    assert rows_ray.height > 0 and rows_ray.equals(rows_local)
+    assert not list((tmp_path / "ray").rglob(".*tmp*"))  # nothing half-written

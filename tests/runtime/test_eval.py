@@ -154,3 +154,19 @@ def test_compare_tests_the_per_specimen_means_and_warns_about_pooled_repeats():
     assert res["pairs"]["metrics"]["max_force"]["p"] < ps["t_p"] / 10  # pooled repeats look far more certain
     one_each = [_pair(f"rib-{s}", 0, 20.0 + s, 22.0 + s * 1.1) for s in range(3)]
     assert compare_result(one_each)["warning"] is None
+
+
+@pytest.mark.xdist_group("ray")
+def test_an_evaluation_on_ray_is_the_local_one(evaluated, bundles_dir, tmp_path, ray_cluster):
+    out, _ = evaluated
+    r = _eval(bundles_dir, tmp_path, "--executor", "ray", "--ray-address", ray_cluster, "--workers", "2")
+    assert r.exit_code == 1 and r.stdout.count(": timeout, ") == 4, r.output  # as locally: every trial times out
+    assert "tasks 2/2 done, 0 running, 0 failed" in r.stderr
+
+    def comparable(folder):
+        result = json.loads((folder / "eval.json").read_text().replace(str(folder), "OUT"))
+        result["config"].pop("workers")
+        result.pop("reused")  # the local folder was evaluated twice above
+        return result
+
+    assert comparable(tmp_path) == comparable(out)
