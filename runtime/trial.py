@@ -10,6 +10,7 @@ and ``features build`` read it; the runtime adds only its loops (``runtime.loop.
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -263,7 +264,9 @@ def run_trial(cfg: TrialConfig, bundles: Bundles, repeat: int, constant: bool, r
         summary["constant_source"] = constant_source
     if session.live_drops is not None:
         summary["live_drops"] = session.live_drops
-    (folder / SUMMARY).write_text(json.dumps(summary, indent=2))
+    tmp = folder / f".{SUMMARY}.tmp"  # then renamed: a trial killed before it has no summary, and runs again
+    tmp.write_text(json.dumps(summary, indent=2))
+    os.replace(tmp, folder / SUMMARY)
     return summary
 
 

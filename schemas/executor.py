@@ -5,8 +5,9 @@ and ``runtime eval`` (one specimen's trials) map a task function over their unit
 :func:`map_tasks`, which yields ``(item, result or exception)`` as tasks finish.
 
 - ``local`` (the default): ``workers`` 1 runs the tasks one after the other in this process; more start a
-  ``ProcessPoolExecutor`` of that many processes. A task that raises yields its exception; a worker that
-  dies breaks the pool (``BrokenProcessPool`` for the tasks left), as it always did.
+  ``ProcessPoolExecutor`` of that many processes (spawned, not forked, while this process is connected to
+  Ray). A task that raises yields its exception; a worker that dies breaks the pool
+  (``BrokenProcessPool`` for the tasks left), as it always did.
 - ``ray``: each task is a Ray task of one CPU, at most ``workers`` of them in flight. :func:`executor_session`
   starts a local Ray of ``workers`` CPUs (no ``ray_address``) or joins the cluster at ``ray_address``, and
   shuts down only a Ray it started. A task whose worker dies, or that raises anything but one of the
@@ -19,8 +20,10 @@ Ray is an optional extra (``pip install -e '.[ray]'``); this module imports it o
 from __future__ import annotations
 
 import logging
+import multiprocessing
 import os
 import socket
+import sys
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -126,7 +129,8 @@ def executor_session(cfg: ExecutorConfig) -> Iterator[None]:
         ray.init(address=cfg.ray_address or "local", include_dashboard=False, log_to_driver=False,
                  logging_level=logging.WARNING, **kwargs)
     except (ConnectionError, ValueError, RuntimeError) as exc:
-        raise UsageError(f"--ray-address {cfg.ray_address}: {str(exc).splitlines()[0]}") from None
+        where = "cannot start a local Ray" if cfg.ray_address is None else f"--ray-address {cfg.ray_address}"
+        raise UsageError(f"{where}: {(str(exc) or type(exc).__name__).splitlines()[0]}") from None
     try:
         yield
     finally:
@@ -162,6 +166,8 @@ def map_tasks(fn: Callable[[Any], Any], items: Iterable, cfg: ExecutorConfig, *,
             counts.finished(outcome, 0)
             yield item, outcome
         return
+    if mp_context is None and _ray_connected():  # a forked child of a process with Ray's threads can hang
+        mp_context = multiprocessing.get_context("spawn")
     pool = ProcessPoolExecutor(max_workers=min(cfg.workers, max(1, len(items))), mp_context=mp_context,
                                initializer=initializer, initargs=initargs)
     try:
@@ -174,6 +180,11 @@ def map_tasks(fn: Callable[[Any], Any], items: Iterable, cfg: ExecutorConfig, *,
             yield futs[fut], outcome
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _ray_connected() -> bool:
+    ray = sys.modules.get("ray")
+    return ray is not None and ray.is_initialized()
 
 
 class _Counter:
