@@ -11,7 +11,15 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from schemas.cli import LazyProgress, cache_option, error_message, suite_group, usage_errors
+from schemas.cli import (
+    LazyProgress,
+    cache_option,
+    error_message,
+    executor_config,
+    executor_options,
+    suite_group,
+    usage_errors,
+)
 from schemas.errors import DataError, UsageError
 
 err = Console(stderr=True, soft_wrap=True)
@@ -39,8 +47,9 @@ def main() -> None:
 @click.option("--spec", "spec_file", type=click.Path(path_type=Path), default=None,
               help="FeatureSpec JSON [default: 100 ms windows, 50 ms hop, all descriptors].")
 @click.option("--workers", type=int, default=1, show_default=True, help="Parallel processes.")
+@executor_options
 @cache_option
-def build_cmd(sessions, out, spec_file, workers, cache):
+def build_cmd(sessions, out, spec_file, workers, executor, ray_address, retries, cache):
     """Turn a folder of sessions into one dataset (incremental: unchanged sessions are kept).
 
     SESSIONS and --out may be URLs (s3://, gs://, abfs://, file://): the sessions' tables are copied
@@ -51,8 +60,10 @@ def build_cmd(sessions, out, spec_file, workers, cache):
       features build data/sessions --out data/datasets/ribs
       features build data/sessions --out data/datasets/ribs-hann --spec hann.json --workers 2
       features build s3://lab/sessions --out s3://lab/datasets/ribs
+      features build /shared/sessions --out /shared/datasets/ribs --executor ray --ray-address head:6379 --workers 32
     """
     from schemas import MANIFEST_NAME
+    from schemas.executor import executor_session
     from schemas.storage import display, is_remote, staged_input, staged_output
 
     from .build import BuildConfig, build_dataset, find_sessions
@@ -64,6 +75,7 @@ def build_cmd(sessions, out, spec_file, workers, cache):
         spec = FeatureSpec.load(spec_file) if spec_file else FeatureSpec()
     except (OSError, ValueError) as exc:
         raise UsageError(f"spec {spec_file}: {error_message(exc)}") from None
+    ex = executor_config(executor, workers, ray_address, retries)
     with staged_input(sessions, cache, include=(MANIFEST_NAME, "*.parquet"), sessions=True, log=_log) as local, \
             staged_output(out, cache, log=_log) as local_out:
         total = len(find_sessions(local))
@@ -71,10 +83,11 @@ def build_cmd(sessions, out, spec_file, workers, cache):
             raise UsageError(f"no sessions (folders with session.json) under {display(sessions)}")
         with usage_errors():
             cfg = BuildConfig(sessions=Path(local), out=Path(local_out), spec=spec, workers=max(1, workers))
-        with usage_errors(), LazyProgress(TextColumn("[bold]features"), BarColumn(), MofNCompleteColumn(),
-                                          TextColumn("{task.description}"), TimeElapsedColumn(), console=err,
-                                          total=total) as bar:
-            report = build_dataset(cfg, lambda name, st: bar.update(advance=1, description=f"{st} {name}"))
+        with executor_session(ex), usage_errors(), LazyProgress(
+                TextColumn("[bold]features"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.description}"),
+                TextColumn("{task.fields[tasks]}"), TimeElapsedColumn(), console=err, total=total, tasks="") as bar:
+            report = build_dataset(cfg, lambda name, st: bar.update(advance=1, description=f"{st} {name}"),
+                                   executor=ex, on_tasks=lambda c: bar.update(tasks=c.describe()))
     err.print(f"{len(report.built)} built, {len(report.kept)} unchanged, {len(report.skipped)} skipped; "
               f"{report.rows:,} rows in {display(out)}", highlight=False)
     if report.latency_s:

@@ -14,7 +14,14 @@ from pathlib import Path
 import click
 
 from acq.live import live_options, live_view, parse_live
-from schemas.cli import cache_option, error_message, suite_group, usage_errors
+from schemas.cli import (
+    cache_option,
+    error_message,
+    executor_config,
+    executor_options,
+    suite_group,
+    usage_errors,
+)
 from schemas.errors import DataError, UsageError
 
 from .config import ServoConfig, TrialConfig
@@ -207,10 +214,11 @@ def compare(trials_dir, constant_dir, protocol, as_json, figures):
 @click.option("--twin-profile", type=click.Choice(["realistic", "ideal"]), default="realistic", show_default=True)
 @click.option("--max-duration", type=float, default=None, help="Time limit per trial [s].")
 @click.option("--overwrite", is_flag=True, help="Run every trial again (finished trials are reused otherwise).")
+@executor_options
 @live_options
 @cache_option
 def eval_(specimens, population, kind, prefix, policy_path, observer_path, out, baseline, safety_filter, workers,
-          seed, twin_profile, max_duration, overwrite, live, live_allow_remote, cache):
+          seed, twin_profile, max_duration, overwrite, executor, ray_address, retries, live, live_allow_remote, cache):
     """Evaluate the learned policy against constant baselines over specimens (the unit of replication).
 
     One trial per specimen and policy; paired statistics over specimens (bootstrap 95 % CI of the mean
@@ -227,7 +235,11 @@ def eval_(specimens, population, kind, prefix, policy_path, observer_path, out, 
           --out data/eval-skull
       runtime eval --population 8 --kind rib --prefix P --policy s3://lab/models/policy \\
           --observer s3://lab/models/observer --out s3://lab/eval-P
+      runtime eval --population 64 --kind rib --prefix P --policy /shared/models/policy \\
+          --observer /shared/models/observer --out /shared/eval-P --executor ray --ray-address head:6379 --workers 32
     """
+    from schemas.executor import executor_session
+
     from . import evaluate
 
     ids = _eval_specimens(specimens, population, kind, prefix)
@@ -237,6 +249,7 @@ def eval_(specimens, population, kind, prefix, policy_path, observer_path, out, 
             kind=kind or ids[0].split("-", 1)[0], baselines=_baselines(baseline), safety_filter=safety_filter,
             workers=workers, seed=seed, twin_profile=twin_profile, max_duration_s=max_duration, overwrite=overwrite,
             prefix=prefix)
+    ex = executor_config(executor, workers, ray_address, retries)
     address = parse_live(live, live_allow_remote) if live is not None else None
     from schemas.storage import display
 
@@ -244,8 +257,9 @@ def eval_(specimens, population, kind, prefix, policy_path, observer_path, out, 
         for p, given, name in ((cfg.policy, policy_path, "--policy"), (cfg.observer, observer_path, "--observer")):
             if not Path(p).is_dir():
                 raise UsageError(f"{name} {display(given)} is not a bundle folder")
-        with live_view(address) as view:  # with a view, every trial runs in this process (whatever --workers)
-            result = evaluate.run(cfg, progress=_show_eval_trial, live=view)
+        with executor_session(ex), live_view(address) as view:  # with a view, every trial runs in this process
+            result = evaluate.run(cfg, progress=_show_eval_trial, live=view, executor=ex,
+                                  on_tasks=lambda c: click.echo(c.describe(), err=True))
     failed = [f"trial {f['policy']}/{f['session']}: {f['fault'] if f['fault'] is not None else f['session_status']}"
               for f in result["failed"]] + [f"trial {e['policy']}/{e['session']}: {e['error']}" for e in result["errors"]]
     for line in failed:
