@@ -14,6 +14,11 @@ part 1 is the Ray executor (``schemas.executor``):
 2. :func:`throughput`: sessions per second of a campaign (1 s sessions) and then of a features build of
    its sessions, each a command of its own joining the cluster (cold), at 1 and 2 workers on each
    executor, and the scaling efficiency ``rate(2) / (2 rate(1))``.
+3. object storage (``bench/storage.py``'s :func:`storage_rates`): upload, download, read-back and
+   staging rates to a loopback S3 server (moto) against a plain file copy, and the bytes one second of a
+   twin session takes on disk.
+4. :func:`projection`: from sections 1 and 3, the hours of a 10,000-session campaign and its dataset
+   build on a 16-node, 32-core cluster, with the arithmetic printed.
 
 The cluster is a local Ray of 2 CPUs started once (or the one at ``--ray-address``), not counted.
 Figures depend on the machine and on what else runs on it: the 1-minute load average is printed.
@@ -178,12 +183,49 @@ def throughput_table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def session_bytes_per_s(root: Path) -> float:
+    """Bytes on disk per second of a twin session (the section-1 sessions: 1 s each, all files)."""
+    folders = [p.parent for p in root.glob("twin-local-0/*/session.json")]
+    total = sum(f.stat().st_size for d in folders for f in d.rglob("*") if f.is_file())
+    return total / max(1, len(folders))
+
+
+def projection(overhead: list[dict], mb_per_twin_s: float, upload_mb_s: float, sessions: int, session_s: float,
+               nodes: int, cores: int) -> str:
+    """Section 4, on paper: the measured warm Ray per-task costs scaled to ``sessions`` sessions of
+    ``session_s`` s on ``nodes`` x ``cores`` workers. A task's cost is taken as proportional to the session's
+    length (the twin and the feature extractor work per sample; the fixed part of a 1 s task is counted
+    ``session_s`` times, so this errs long), and the cluster's efficiency as 1 (no other work on it)."""
+    per = {r["task"]: r["ray warm"] for r in overhead}
+    twin_1s, feat_1s = per["twin session (1 s)"], per["features (one session)"]
+    workers = nodes * cores
+    twin_h = sessions * twin_1s * session_s / workers / 3600
+    feat_h = sessions * feat_1s * session_s / workers / 3600
+    data_gb = sessions * session_s * mb_per_twin_s / 1e3
+    up_h = data_gb * 1e3 / upload_mb_s / nodes / 3600
+    lines = [f"{sessions:,} sessions of {session_s:g} s on {nodes} nodes x {cores} cores = {workers} workers:",
+             "",
+             "| step | arithmetic | hours |", "|---|---|---|",
+             f"| campaign | {sessions:,} x {twin_1s:.3f} s/task-s x {session_s:g} s / {workers} | {twin_h:.2f} |",
+             f"| features build | {sessions:,} x {feat_1s:.3f} s/task-s x {session_s:g} s / {workers} | {feat_h:.2f} |",
+             f"| push ({data_gb:,.0f} GB at {mb_per_twin_s:.2f} MB per twin-second) | {data_gb:,.0f} GB / "
+             f"({upload_mb_s:.0f} MB/s x {nodes} nodes) | {up_h:.2f} |",
+             f"| total | | {twin_h + feat_h + up_h:.2f} |"]
+    return "\n".join(lines)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--tasks", type=int, default=8, help="tasks per command of section 1")
     ap.add_argument("--sessions", type=int, default=16, help="sessions per campaign of section 2")
     ap.add_argument("--repeats", type=int, default=3, help="commands per executor and task kind of section 1")
     ap.add_argument("--ray-address", default=None, help="a Ray cluster to join [default: start a local Ray]")
+    ap.add_argument("--storage-mb", type=float, default=64, help="bytes moved in section 3 [MB]")
+    ap.add_argument("--project-sessions", type=int, default=10000, help="section 4: sessions of the campaign")
+    ap.add_argument("--project-session-s", type=float, default=30.0,
+                    help="section 4: seconds per session (the random grid's schedules span 30 s)")
+    ap.add_argument("--project-nodes", type=int, default=16)
+    ap.add_argument("--project-cores", type=int, default=32)
     ap.add_argument("--measure", default=None, help=argparse.SUPPRESS)  # one measurement (a child process)
     args = ap.parse_args()
     if args.measure:
@@ -198,10 +240,19 @@ def main() -> None:
             address = args.ray_address or ray.get_runtime_context().gcs_address
             overhead = task_overhead(Path(tmp), address, args.tasks, args.repeats)
             rates = throughput(Path(tmp), address, args.sessions)
+        per_s = session_bytes_per_s(Path(tmp))
+    from storage import markdown, storage_rates
+
+    store = storage_rates(args.storage_mb, 8, 3)
+    upload = next(r["mb_s"] for r in store if r["what"].startswith("upload"))
     print(f"{os.cpu_count()} cores, 1-minute load {os.getloadavg()[0]:.1f}; Ray "
           f"{'joined' if args.ray_address else 'started'} in {start:.1f} s (once, not in the figures)\n")
-    print(overhead_table(overhead) + "\n")
-    print(throughput_table(rates))
+    print("## 1. Per-task overhead\n\n" + overhead_table(overhead) + "\n")
+    print("## 2. Throughput\n\n" + throughput_table(rates) + "\n")
+    print("## 3. Object storage\n\n" + markdown(store, args.storage_mb, 8)
+          + f"\n\nA 1 s twin session takes {per_s / 1e6:.2f} MB on disk (all its files).\n")
+    print("## 4. Projection\n\n" + projection(overhead, per_s / 1e6, upload, args.project_sessions,
+                                                args.project_session_s, args.project_nodes, args.project_cores))
 
 
 if __name__ == "__main__":

@@ -13,6 +13,22 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import pytest  # noqa: E402
 
+FIXED_TEST_PORTS = (48898,)
+"""Ports the tests' servers must have to themselves: ADS (AMS/TCP) listens on 48898, fixed by the protocol."""
+
+
+def free_port() -> int:
+    """A free loopback TCP port, never one of ``FIXED_TEST_PORTS`` (a server on an ephemeral port drawn by
+    chance as 48898 would make the ADS tests fail to bind)."""
+    import socket
+
+    while True:
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            port = s.getsockname()[1]
+        if port not in FIXED_TEST_PORTS:
+            return port
+
 
 @pytest.fixture(autouse=True, scope="session")
 def _one_compute_thread_per_test_process():
@@ -59,7 +75,7 @@ def s3_server():
     quiet = logging.getLogger("werkzeug")  # the server's per-request lines
     level = quiet.level
     quiet.setLevel(logging.WARNING)
-    server = ThreadedMotoServer(ip_address="127.0.0.1", port=0, verbose=False)
+    server = ThreadedMotoServer(ip_address="127.0.0.1", port=free_port(), verbose=False)
     server.start()
     host, port = server.get_host_and_port()
     endpoint = f"http://{host}:{port}"
@@ -89,14 +105,16 @@ def ray_cluster():
     from pathlib import Path
 
     root = Path(__file__).resolve().parents[1]
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    port = free_port()
+    # every port Ray would otherwise draw from the ephemeral range is fixed here, away from ADS's 48898
+    fixed = [f"--{name}={free_port()}" for name in ("node-manager-port", "object-manager-port", "metrics-export-port",
+                                                      "dashboard-agent-grpc-port", "dashboard-agent-listen-port",
+                                                      "runtime-env-agent-port", "ray-client-server-port")]
     temp = tempfile.mkdtemp(prefix="rt-ray-", dir="/tmp")  # short: Ray's socket paths must stay < 108 bytes
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(root), os.environ.get("PYTHONPATH", "")]),
            "RAY_USAGE_STATS_ENABLED": "0"}
     head = subprocess.Popen([str(Path(sys.executable).with_name("ray")), "start", "--head", "--block", "--num-cpus",
-                             "2", f"--port={port}", "--include-dashboard=false", f"--temp-dir={temp}"],
+                             "2", f"--port={port}", *fixed, "--include-dashboard=false", f"--temp-dir={temp}"],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env, cwd=root)
     try:
         deadline = time.monotonic() + 60
