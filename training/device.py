@@ -52,6 +52,17 @@ def resolve_device(name: str) -> str:
     return "cpu"
 
 
+def device_for_config(name: str) -> str:
+    """:func:`resolve_device` for a training config: a bad or missing device is the user's
+    (``training.errors.UsageError``, exit 2 on the command line)."""
+    from training.errors import UsageError
+
+    try:
+        return resolve_device(name)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+
+
 def device_label(device: str) -> str:
     """A human name of ``device`` for reports: ``"cpu"`` or the card's name, e.g. ``"cuda (NVIDIA H100)"``."""
     import torch

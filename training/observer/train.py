@@ -14,7 +14,7 @@ import torch
 from training import report
 from training.bundle import check_target, write_bundle
 from training.dataset import Dataset, history_windows, load_dataset, modality_columns, split_sessions
-from training.device import device_label, resolve_device
+from training.device import device_for_config, device_label
 from training.errors import DataError, UsageError
 from training.metrics import regression_metrics
 from training.observer.force_model import fit_force_model
@@ -256,7 +256,7 @@ def run(config: ObserverConfig, progress: Callable[[dict], None] | None = None) 
     mode and random generator are left as they were. The network is fitted on ``config.device`` and
     brought back to the CPU before it is evaluated and written.
     """
-    device = _resolve(config.device)
+    device = device_for_config(config.device)
     check_target(Path(config.out), config.overwrite)
     ds = load_dataset(config.dataset)
     cols = modality_columns(ds.observer_columns, config.modality, ds.manifest.get("observer_modalities"))
@@ -278,12 +278,6 @@ def run(config: ObserverConfig, progress: Callable[[dict], None] | None = None) 
         return _write_observer(config, ds, cols, norm, net.to("cpu"), splits, cut, curves, best,
                                device_label(device))
 
-
-def _resolve(name: str) -> str:
-    try:
-        return resolve_device(name)
-    except ValueError as exc:
-        raise UsageError(str(exc)) from None
 
 
 def _predictions(obs: Observer, split: _Split | None):

@@ -15,7 +15,7 @@ from schemas.rig import ACTION_RANGES, CUTTER_RADIUS_MM, DT_MAX_C, F_MAX_N
 from training import report
 from training.bundle import bundle_sha256, check_target, write_bundle
 from training.dataset import Dataset, load_dataset
-from training.device import device_label, resolve_device
+from training.device import device_for_config, device_label
 from training.errors import DataError, UsageError
 from training.observer.infer import Observer, load_observer
 from training.policy.classifier import RegimeClassifier, fit_classifier
@@ -376,7 +376,7 @@ def run(config: PolicyConfig, progress: Callable[[dict], None] | None = None) ->
     PyTorch threads (None: the process's count) and its initial weights are drawn after
     ``torch.manual_seed(config.seed)``; the process's thread count and random generator are left as they were.
     """
-    device = _resolve(config.device)
+    device = device_for_config(config.device)
     check_target(Path(config.out), config.overwrite)
     source, load = open_source(config)
     observer = load_observer(config.observer, expected_spec_hash=source.feature_spec_hash)
@@ -394,12 +394,6 @@ def run(config: PolicyConfig, progress: Callable[[dict], None] | None = None) ->
         return _write_policy(config, source, observer, clf, model.to("cpu"), states, data, curves,
                              device_label(device))
 
-
-def _resolve(name: str) -> str:
-    try:
-        return resolve_device(name)
-    except ValueError as exc:
-        raise UsageError(str(exc)) from None
 
 
 def _write_policy(config: PolicyConfig, source: OfflineSource, observer: Observer, clf: RegimeClassifier,
