@@ -15,7 +15,7 @@ max F_rms [N], max true dT [C] (the twin's, not the observer's), summed safety c
 paired comparisons against this suite's IQL over ribs (Wilcoxon signed-rank; ribs are the unit).
 
     python bench/offline_rl.py --dataset data/demo/dataset --observer data/demo/models/observer \\
-        [--steps 5000] [--ribs 8] [--out /tmp/offline_rl] [--write docs/benchmark.md]
+        [--steps 3000] [--ribs 8] [--out /tmp/offline_rl] [--write docs/benchmark.md]
 
 Needs the ``bench`` extra (``pip install -c constraints.txt -e '.[bench]'``: d3rlpy pins Gymnasium 1.0,
 so use a virtual environment of its own). The dataset and observer come from ``macro demo``.
@@ -139,7 +139,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--dataset", default="data/demo/dataset", help="features dataset (exported to Minari first)")
     ap.add_argument("--observer", default="data/demo/models/observer")
-    ap.add_argument("--steps", type=int, default=5000, help="updates per algorithm")
+    ap.add_argument("--steps", type=int, default=3000, help="updates per algorithm")
     ap.add_argument("--ribs", type=int, default=8, help="unseen ribs to evaluate on")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--max-duration", type=float, default=None, help="episode time limit [s] (default: the env's)")
