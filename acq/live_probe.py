@@ -108,16 +108,19 @@ class Probe:
         return self.got
 
     def _run(self) -> None:
-        from websockets.exceptions import ConnectionClosed
+        from websockets.exceptions import WebSocketException
 
         try:
             while not self._stop.is_set():
                 try:
                     asyncio.run(_session(self.url, self._stop, self.got, self.churn_s))
-                except (ConnectionClosed, OSError):  # the server went away: a churning probe tries again
+                except (WebSocketException, OSError):  # the server went away (mid-session or mid-handshake)
                     if self.churn_s is None:
                         return
                     self._stop.wait(self.churn_s)
+                    continue
+                if self.churn_s is None:  # one connection: the server closed it, or stop() did
+                    return
         except BaseException as exc:  # noqa: BLE001 - raised by stop(), in the caller's thread
             self.error = exc
 
