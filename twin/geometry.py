@@ -199,6 +199,31 @@ def base_hardness(spec: Specimen, layer: np.ndarray) -> np.ndarray:
     return table[np.asarray(layer, dtype=np.int64)]
 
 
+def blended_hardness(spec: Specimen, layer_share: np.ndarray, texture: np.ndarray) -> np.ndarray:
+    """Hardness of a mix of layers: sum over layer codes of share * H_layer (1 + a porosity tex).
+
+    Parameters
+    ----------
+    spec : Specimen
+    layer_share : array (m, 4)
+        Share of the engaged material in each layer code (air, cortical, cancellous, diploe); rows sum to
+        1 or to 0 (nothing engaged).
+    texture : array (m,)
+        Texture value tex(s) at each tick.
+
+    Returns
+    -------
+    array (m,)
+        The relative hardness (:func:`local_hardness` of each layer, weighted by its share).
+    """
+    share = np.asarray(layer_share, dtype=float)
+    if share.ndim != 2 or share.shape[1] != 4:
+        raise ValueError(f"layer_share must have shape (m, 4), got {share.shape}")
+    codes = np.arange(4)
+    per_layer = local_hardness(spec, codes[None, :], np.asarray(texture, dtype=float)[:, None])
+    return np.einsum("ij,ij->i", share, per_layer)
+
+
 def local_hardness(spec: Specimen, layer: np.ndarray, texture: np.ndarray) -> np.ndarray:
     """Hardness with porosity micro-variation: H_layer * (1 + a * porosity * texture).
 

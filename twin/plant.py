@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import cutting, response, rng, sensors, thermal
-from .geometry import local_hardness, make_geometry
+from .geometry import blended_hardness, make_geometry
 from .ir import EXPOSE_MM, HOLD_MM, IrRenderer
 from .kinematics import JOINT_LIMITS_RAD, JOINT_VEL_LIMITS_RAD_S, Q_SEED, R_TOOL_DOWN, fk, ik_dls, rot_to_quat
 from .nuisance import LabNuisances
@@ -275,7 +275,8 @@ class TwinPlant:
         depth, frac, s, bins, dirs = self._removal(tip_mm)
         # material under the cutter (leading half of the ball)
         layer, texture, struts = response.material_under_cutter(geo, s, dirs, tip_mm, depth, r.cutter_radius_mm)
-        hard = local_hardness(spec, layer, texture)
+        hard = blended_hardness(spec, response.engaged_layer_share(geo, s, dirs, tip_mm, depth, r.cutter_radius_mm),
+                                texture)
         burst = response.burst_intensity(spec, layer, struts)
         speed, u = response.tip_motion(tip_mm, self._prev_tip_mm, self.dt)
         if m:

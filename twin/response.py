@@ -16,11 +16,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import cutting, sensors, thermal
-from .geometry import AIR, CANCELLOUS, CORTICAL, DIPLOE, local_hardness, make_geometry
+from .geometry import AIR, CANCELLOUS, CORTICAL, DIPLOE, blended_hardness, make_geometry
 from .specimen import Specimen
 
 #: relative mean square of the tooth-passing and run-out modulation, 1 + (M_TOOTH^2 + M_RUNOUT^2) / 2
 MODULATION_MS = 1.0 + 0.5 * (cutting.M_TOOTH**2 + cutting.M_RUNOUT**2)
+#: points over the engaged leading half of the ball at which the layer is sampled: levels through the
+#: engaged depth, and positions along the path at each level (``engaged_layer_share``)
+SHARE_LEVELS, SHARE_ALONG = 3, 6
 #: default white-noise RMS of the force channels fx, fy, fz [N] (``twin.sensors.NOISE_RMS``)
 FORCE_NOISE_N = tuple(float(v) for v in sensors.NOISE_RMS[:3])
 
@@ -127,6 +130,33 @@ def material_under_cutter(geo, s: np.ndarray, dirs: np.ndarray, tip_mm: np.ndarr
     return layer, geo.texture[bin_mid], geo.struts[bin_mid]
 
 
+def engaged_layer_share(geo, s: np.ndarray, dirs: np.ndarray, tip_mm: np.ndarray, depth: np.ndarray,
+                        cutter_radius_mm: float) -> np.ndarray:
+    """Share of each layer code in the material the leading half of the ball engages, per tick: (m, 4).
+
+    The ball of radius R engaged to depth d touches the material ahead of its centre over the chord
+    c(h) = sqrt(2 R h - h^2) at height h above the tip. The layer is sampled at ``SHARE_LEVELS`` heights
+    through d and ``SHARE_ALONG`` points along each chord; points in air are left out. Crossing a layer
+    boundary, the share of the new layer so grows over the chord's length (about 1.7 mm at R = 2 mm,
+    d = 1 mm) instead of in one tick. Rows sum to 1, or to 0 where no point lies in bone.
+    """
+    s = np.asarray(s, dtype=float)
+    m = s.shape[0]
+    depth = np.asarray(depth, dtype=float)
+    h = depth[:, None] * ((np.arange(SHARE_LEVELS) + 0.5) / SHARE_LEVELS)[None, :]  # (m, levels)
+    chord = np.sqrt(np.maximum(2.0 * cutter_radius_mm * h - h * h, 0.0))
+    along = (np.arange(SHARE_ALONG) + 0.5) / SHARE_ALONG
+    step = (np.asarray(dirs, dtype=float) * geo.mm_to_s(s))[:, None, None]
+    s_pts = s[:, None, None] + step * chord[:, :, None] * along[None, None, :]  # (m, levels, along)
+    z_pts = np.broadcast_to((tip_mm[:, 2][:, None] + h)[:, :, None], s_pts.shape)
+    lay = geo.layer_at(s_pts.reshape(-1), z_pts.reshape(-1)).reshape(m, SHARE_LEVELS * SHARE_ALONG).astype(np.int64)
+    counts = np.stack([np.count_nonzero(lay == code, axis=1) for code in (CORTICAL, CANCELLOUS, DIPLOE)], axis=1)
+    bone = counts.sum(axis=1, keepdims=True)
+    share = np.zeros((m, 4))
+    share[:, 1:] = np.where(bone > 0, counts / np.maximum(bone, 1), 0.0)
+    return share
+
+
 def burst_intensity(spec: Specimen, layer: np.ndarray, struts: np.ndarray) -> np.ndarray:
     """Relative burst amplitude b per tick: struts at full weight in porous tissue, 0.15 in cortical bone."""
     porous = (layer == CANCELLOUS) | (layer == DIPLOE)
@@ -155,6 +185,7 @@ class PathKinematics:
     """What a path does to a specimen, independent of the constants a calibration fits (per tick, (m,)).
 
     ``speed`` [mm/s], ``n_rpm``, ``depth`` [mm] engaged, ``frac`` engaged fraction, ``layer`` codes,
+    ``layer_share`` (m, 4) the engaged material's share per layer (``engaged_layer_share``),
     ``texture`` and ``struts`` of the material under the cutter, ``mrr`` removed volume rate [mm^3/s]
     (engaged, 0 when not cutting), ``cut`` cutting flag; ``dt_s`` the tick [s].
     """
@@ -169,6 +200,7 @@ class PathKinematics:
     struts: np.ndarray
     mrr: np.ndarray
     cut: np.ndarray
+    layer_share: np.ndarray
 
 
 def replay_path(spec: Specimen, tip_mm: np.ndarray, n_rpm: np.ndarray, dt_s: float,
@@ -196,9 +228,10 @@ def replay_path(spec: Specimen, tip_mm: np.ndarray, n_rpm: np.ndarray, dt_s: flo
                                                  cutter_radius_mm)
     speed, _ = tip_motion(tip, tip[0] if len(tip) else np.zeros(3), dt_s)
     layer, texture, struts = material_under_cutter(geo, s, dirs, tip, depth, cutter_radius_mm)
+    share = engaged_layer_share(geo, s, dirs, tip, depth, cutter_radius_mm)
     cut = (depth > 1e-3) & (frac > 0) & (n > 500.0)
     mrr = np.where(cut, cutting.mrr_mm3_s(speed, depth, cutter_radius_mm) * frac, 0.0)
-    return PathKinematics(dt_s, speed, n, depth, frac, layer, texture, struts, mrr, cut)
+    return PathKinematics(dt_s, speed, n, depth, frac, layer, texture, struts, mrr, cut, share)
 
 
 def path_response(kin: PathKinematics, spec: Specimen, constants: PlantConstants = PlantConstants(), *,
@@ -228,7 +261,7 @@ def path_response(kin: PathKinematics, spec: Specimen, constants: PlantConstants
         ``f_mag`` resultant mean force [N], ``force_ms`` expected mean square of the measured resultant
         [N^2], ``power`` [W], ``dT`` surface temperature rise [K].
     """
-    hard = local_hardness(spec, kin.layer, kin.texture)
+    hard = blended_hardness(spec, kin.layer_share, kin.texture)
     if wear is not None:
         removed = tool_wear_mm3 + np.concatenate([[0.0], np.cumsum(kin.mrr * kin.dt_s)[:-1]])
         hard = hard * wear_factor(removed, *wear)

@@ -42,12 +42,13 @@ def _phys(block):
 _FIELDS = ["daq_volts", "ir_raw", "ir_t_s", "ir_occluded", "q", "q_cmd", "tcp_pos", "n_meas", "dT", "layer",
            "hardness", "depth_mm", "cutting", "robot_t_s", "spindle_t_s", "force_mean_n"]
 #: SHA-256 (first 16 hex digits) of the blocks the plant produced before profiles existed (commit 1f52f62),
-#: with one change of the physics since, in both profiles: the cutting zone's heating settles over a
-#: travel, not a time (``twin.thermal.ThermalLag``). Recorded with the numpy and scipy builds pinned in
+#: with two changes of the physics since, in both profiles: the cutting zone's heating settles over a
+#: travel, not a time (``twin.thermal.ThermalLag``), and the hardness is that of the mix of layers the
+#: ball's leading half engages (``twin.response.engaged_layer_share``). Recorded with the numpy and scipy builds pinned in
 #: ``constraints.txt`` on the development VM; another build or CPU can round differently (an unpinned
 #: numpy 2.4.6 did), then re-record them.
-_BEFORE = {("rib-01", 5, 5.0, True): "241e9cbdf8cd7475", ("rib-02", 1, 3.0, True): "9be4c2cec91b8d8b",
-           ("rib-03", 2, 4.0, False): "eb64dfd2765f8904"}
+_BEFORE = {("rib-01", 5, 5.0, True): "7fca25d949dfd7dd", ("rib-02", 1, 3.0, True): "1d0d76af8e43a735",
+           ("rib-03", 2, 4.0, False): "ae77cfbdea4d97ea"}
 
 
 def _digest(block) -> str:
@@ -139,7 +140,8 @@ def test_burr_wear_raises_force_and_heat_with_the_volume_removed():
     # documented factor 1 + 0.30 (1 - exp(-V / 1500 mm^3)); V = 3000 mm^3: +25.9 %
     expect = 1 + REAL.wear_gain * (1 - math.exp(-3000.0 / REAL.wear_scale_mm3))
     np.testing.assert_allclose(f_worn / f0, expect, rtol=2e-3)
-    np.testing.assert_allclose(worn.dT[on] / ideal.dT[on], expect, rtol=2e-3)
+    heated = on & (ideal.dT > 0)
+    np.testing.assert_allclose(worn.dT[heated] / ideal.dT[heated], expect, rtol=2e-3)
     # a new burr starts sharp and dulls by the volume of this one cut (~13 mm^3: +0.3 %)
     r_new = f_new / f0
     assert 1.0 <= r_new[0] < 1.001 and 1.001 < r_new[-1] < 1.005 and np.all(np.diff(r_new) > -1e-12)
