@@ -68,6 +68,54 @@ class PlantBlock:
     n_actual: np.ndarray
 
 
+@dataclass
+class RobotTicks:
+    """The robot's read-out of some ticks (:meth:`TwinPlant.advance_kinematics_to`); times in plant
+    seconds, positions in the robot base frame [m]."""
+
+    robot_t_s: np.ndarray
+    q: np.ndarray
+    q_cmd: np.ndarray
+    tcp_pos: np.ndarray
+    tcp_quat: np.ndarray
+    tcp_pos_cmd: np.ndarray
+
+    @classmethod
+    def join(cls, parts: list[RobotTicks]) -> RobotTicks:
+        if len(parts) == 1:
+            return parts[0]
+        if not parts:
+            return cls(np.zeros(0), np.zeros((0, 7)), np.zeros((0, 7)), np.zeros((0, 3)), np.zeros((0, 4)),
+                       np.zeros((0, 3)))
+        return cls(*(np.concatenate([getattr(p, f) for p in parts]) for f in cls.__dataclass_fields__))
+
+
+@dataclass
+class _Kinematics:
+    """Ticks advanced whose physics is still to run: commands, spindle ramp, tick noise, tool rotation."""
+
+    k0: int
+    q_cmd: np.ndarray
+    n_cmd: np.ndarray
+    n_ramp: np.ndarray
+    tick_noise: np.ndarray
+    rot: np.ndarray
+    robot: RobotTicks
+
+    @classmethod
+    def join(cls, parts: list[_Kinematics]) -> _Kinematics:
+        if len(parts) == 1:
+            return parts[0]
+        cat = {f: np.concatenate([getattr(p, f) for p in parts]) for f in ("q_cmd", "n_cmd", "n_ramp",
+                                                                          "tick_noise", "rot")}
+        return cls(parts[0].k0, robot=RobotTicks.join([p.robot for p in parts]), **cat)
+
+    @classmethod
+    def empty(cls, k0: int) -> _Kinematics:
+        return cls(k0, np.zeros((0, 7)), np.zeros(0), np.zeros(0), np.zeros((0, 24)), np.zeros((0, 3, 3)),
+                   RobotTicks.join([]))
+
+
 def _concat(blocks: list[PlantBlock], daq: np.ndarray) -> PlantBlock:
     """Join consecutive blocks along time (``daq`` already holds all their samples)."""
     out = {}
@@ -177,6 +225,7 @@ class TwinPlant:
         self._dt_last = 0.0
         self._torque_prev = 0.0  # previous tick's cutting torque [N m] (spindle droop feedback)
         self._pending: list[tuple[float, float, np.ndarray, bool]] = []
+        self._kin: list[_Kinematics] = []  # ticks advanced whose physics is deferred
         self._state = TickState(self)
         self._t_tj = (np.arange(self.spt, dtype=np.float32) / np.float32(r.daq_fs_hz))[None, :]
 
@@ -217,24 +266,58 @@ class TwinPlant:
         """Advance whole ticks up to plant time ``t_s`` [s] and return everything they produced.
 
         Ticks are processed in internal chunks of ``CHUNK_TICKS`` so the per-sample arrays stay in
-        cache; chunking never changes the output.
+        cache; chunking never changes the output. Ticks whose physics :meth:`advance_kinematics_to`
+        deferred come first.
         """
-        if not math.isfinite(t_s):
-            raise ValueError(f"t_s must be finite, got {t_s}")
-        k_end = max(self.tick, int(math.floor(t_s / self.dt + 1e-9)))
-        daq = np.empty(((k_end - self.tick) * self.spt, 7), dtype=np.float32)
-        blocks = []
+        k_end = self._end_tick(t_s)
+        n_pending = self._pending_ticks()
+        daq = np.empty(((n_pending + k_end - self.tick) * self.spt, 7), dtype=np.float32)
+        blocks, lo = [], 0
         while True:
-            lo = (self.tick - (k_end - daq.shape[0] // self.spt)) * self.spt
-            k_next = min(k_end, self.tick + CHUNK_TICKS)
-            blocks.append(self._advance_chunk(k_next, controller, daq[lo:lo + (k_next - self.tick) * self.spt]))
+            k_next = min(k_end, self.tick + max(CHUNK_TICKS - self._pending_ticks(), 0))
+            self._kinematics(k_next, controller)
+            hi = lo + self._pending_ticks() * self.spt
+            blocks.append(self._flush(daq[lo:hi]))
+            lo = hi
             if self.tick >= k_end:
                 break
         return blocks[0] if len(blocks) == 1 else _concat(blocks, daq)
 
-    def _advance_chunk(self, k_end: int, controller, daq_out: np.ndarray) -> PlantBlock:
+    def advance_kinematics_to(self, t_s: float, controller=None) -> RobotTicks:
+        """Advance the robot and spindle whole ticks up to ``t_s`` [s] and return the robot's read-out of
+        those ticks; their physics (removal, forces, heat, IR, DAQ) waits for :meth:`flush_physics`.
+
+        Nothing the robot and spindle do depends on the physics, so a loop that needs the robot's state
+        every tick and the sensors' data in blocks (a DAQ read every few ticks) gets output bit-identical
+        to :meth:`advance_to` over the same ticks. Keep the deferred stretch short (tens of ticks): it is
+        processed in one piece.
+        """
+        k_end = self._end_tick(t_s)
+        first = len(self._kin)
+        self._kinematics(k_end, controller)
+        return RobotTicks.join([k.robot for k in self._kin[first:]])
+
+    def flush_physics(self) -> PlantBlock:
+        """The physics of every tick :meth:`advance_kinematics_to` advanced since the last flush (their
+        robot read-out included); an empty block when there are none."""
+        daq = np.empty((self._pending_ticks() * self.spt, 7), dtype=np.float32)
+        return self._flush(daq)
+
+    def _end_tick(self, t_s: float) -> int:
+        if not math.isfinite(t_s):
+            raise ValueError(f"t_s must be finite, got {t_s}")
+        return max(self.tick, int(math.floor(t_s / self.dt + 1e-9)))
+
+    def _pending_ticks(self) -> int:
+        return sum(len(k.n_cmd) for k in self._kin)
+
+    def _kinematics(self, k_end: int, controller) -> None:
+        """The ticks up to ``k_end``: controller callback, joint-position lag with cycle jitter, spindle
+        ramp, and the robot read-out (forward kinematics, read-out noise); queued for the physics."""
         k0 = self.tick
         m = max(0, k_end - k0)
+        if m == 0:
+            return
         tick_noise = self._n_tick.get(k0, m).astype(float)
         q_cmd, q_meas = np.empty((m, 7)), np.empty((m, 7))
         n_cmd, n_ramp = np.empty(m), np.empty(m)
@@ -255,7 +338,19 @@ class TwinPlant:
             self.n_ramp += acc if dn > acc else (max(dn, -acc))
             n_cmd[i], n_ramp[i] = self.n_cmd_now, self.n_ramp
         self.tick = k0 + m
-        return self._physics(k0, m, q_cmd, q_meas, n_cmd, n_ramp, tick_noise, daq_out)
+        t_k = (k0 + np.arange(m)) * self.dt
+        pos2, rot2 = fk(np.concatenate([q_meas, q_cmd]))  # one batched call for the measured and commanded
+        jit_rx = np.abs(tick_noise[:, 2:4]) * 4e-4 + 5e-4
+        robot = RobotTicks(t_k + jit_rx[:, 0], q_meas + Q_NOISE_RAD * tick_noise[:, 4:11], q_cmd, pos2[:m],
+                           rot_to_quat(rot2[:m]), pos2[m:])
+        self._kin.append(_Kinematics(k0, q_cmd, n_cmd, n_ramp, tick_noise, rot2[:m], robot))
+
+    def _flush(self, daq_out: np.ndarray) -> PlantBlock:
+        kin = _Kinematics.join(self._kin) if self._kin else None
+        self._kin = []
+        if kin is None:
+            return self._physics(self.tick, 0, _Kinematics.empty(self.tick), daq_out)
+        return self._physics(kin.k0, len(kin.n_cmd), kin, daq_out)
 
     def _removal(self, tip_mm: np.ndarray) -> tuple[np.ndarray, ...]:
         """Removal-map pass over the ticks: engaged depth [mm], engaged fraction, path s, bins, dir."""
@@ -263,14 +358,11 @@ class TwinPlant:
             self.geo, self.surface, tip_mm, self._prev_bin, self._dir, self.rig.cutter_radius_mm)
         return depth, frac, s, bins, dirs
 
-    def _physics(self, k0, m, q_cmd, q_meas, n_cmd, n_ramp, tick_noise, daq_out) -> PlantBlock:
+    def _physics(self, k0: int, m: int, kin: _Kinematics, daq_out: np.ndarray) -> PlantBlock:
         r, geo, spec = self.rig, self.geo, self.spec
         t_k = (k0 + np.arange(m)) * self.dt
-        if m:  # one batched call for the measured and the commanded joints
-            pos2, rot2 = fk(np.concatenate([q_meas, q_cmd]))
-            pos, rot, pos_cmd = pos2[:m], rot2[:m], pos2[m:]
-        else:
-            pos, rot, pos_cmd = np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros((0, 3))
+        n_cmd, n_ramp, tick_noise, robot = kin.n_cmd, kin.n_ramp, kin.tick_noise, kin.robot
+        pos, rot = robot.tcp_pos, kin.rot
         tip_mm = self.world_to_bone_mm(pos)
         depth, frac, s, bins, dirs = self._removal(tip_mm)
         # material under the cutter (leading half of the ball)
@@ -303,12 +395,11 @@ class TwinPlant:
         frames = self._frames(k0, m, t_k, pos, rot, s, dirs, bins, dt_rise, cut)
         volts = self._daq(k0, m, n_act, fvec, f, layer, burst, daq_out)
         jit_rx = np.abs(tick_noise[:, 2:4]) * 4e-4 + 5e-4
-        q_out = q_meas + Q_NOISE_RAD * tick_noise[:, 4:11]
         return PlantBlock(
             daq_first_index=k0 * self.spt, daq_volts=volts, ir_t_s=frames[0], ir_raw=frames[1],
             ir_exposure_t_s=frames[2], ir_occluded=frames[3],
-            robot_t_s=t_k + jit_rx[:, 0], q=q_out, q_cmd=q_cmd, tcp_pos=pos,
-            tcp_quat=rot_to_quat(rot) if m else np.zeros((0, 4)), tcp_pos_cmd=pos_cmd,
+            robot_t_s=robot.robot_t_s, q=robot.q, q_cmd=kin.q_cmd, tcp_pos=pos, tcp_quat=robot.tcp_quat,
+            tcp_pos_cmd=robot.tcp_pos_cmd,
             spindle_t_s=t_k + jit_rx[:, 1], n_cmd=n_cmd, n_meas=n_meas,
             truth_t_s=t_k, dT=dt_rise, layer=layer, hardness=hard, depth_mm=depth, cutting=cut,
             force_mean_n=fvec, irrigation_flow_ml_min=flow, n_actual=np.array(n_act, dtype=float),

@@ -24,6 +24,7 @@ MODULATION_MS = 1.0 + 0.5 * (cutting.M_TOOTH**2 + cutting.M_RUNOUT**2)
 #: points over the engaged leading half of the ball at which the layer is sampled: levels through the
 #: engaged depth, and positions along the path at each level (``engaged_layer_share``)
 SHARE_LEVELS, SHARE_ALONG = 3, 6
+_BONE_CODES = np.array([CORTICAL, CANCELLOUS, DIPLOE])
 #: default white-noise RMS of the force channels fx, fy, fz [N] (``twin.sensors.NOISE_RMS``)
 FORCE_NOISE_N = tuple(float(v) for v in sensors.NOISE_RMS[:3])
 
@@ -150,7 +151,7 @@ def engaged_layer_share(geo, s: np.ndarray, dirs: np.ndarray, tip_mm: np.ndarray
     s_pts = s[:, None, None] + step * chord[:, :, None] * along[None, None, :]  # (m, levels, along)
     z_pts = np.broadcast_to((tip_mm[:, 2][:, None] + h)[:, :, None], s_pts.shape)
     lay = geo.layer_at(s_pts.reshape(-1), z_pts.reshape(-1)).reshape(m, SHARE_LEVELS * SHARE_ALONG).astype(np.int64)
-    counts = np.stack([np.count_nonzero(lay == code, axis=1) for code in (CORTICAL, CANCELLOUS, DIPLOE)], axis=1)
+    counts = np.count_nonzero(lay[:, :, None] == _BONE_CODES, axis=1)  # (m, 3)
     bone = counts.sum(axis=1, keepdims=True)
     share = np.zeros((m, 4))
     share[:, 1:] = np.where(bone > 0, counts / np.maximum(bone, 1), 0.0)

@@ -7,6 +7,7 @@ the NI-9220's 16-bit grid and reports ADC codes, as the real module does.
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -32,6 +33,8 @@ from ..devices.base import (
 from ..rig import Rig, TwinOptions
 
 LAYER_NAMES = {0: "air", 1: "cortical", 2: "cancellous", 3: "diploe"}
+CLOSED_LOOP_SENSOR_BLOCK_S = 0.050
+"""A closed-loop twin rig delivers the DAQ, camera, spindle and truth data in blocks this long [s]."""
 CONFIGURED_CAMERA_LATENCY_S = 0.050
 """The latency the lab enters for the camera (a nominal figure); the twin's true latency differs, and
 labeling estimates the remainder against the force onset."""
@@ -46,7 +49,10 @@ class TwinHub:
     """
 
     def __init__(self, specimen_id: str, seed: int, params: TwinRigParams, driver: LineProtocol,
-                 options: TwinOptions = TwinOptions()):
+                 options: TwinOptions = TwinOptions(), sensor_block_ticks: int = 1):
+        if isinstance(sensor_block_ticks, bool) or not isinstance(sensor_block_ticks, int) or sensor_block_ticks < 1:
+            raise ValueError(f"sensor_block_ticks must be an int >= 1, got {sensor_block_ticks!r}")
+        self.sensor_block_ticks = sensor_block_ticks
         self.options = options
         profile, tool_wear_mm3 = TwinProfile.from_name(options.profile), options.tool_wear_mm3
         sf = options.specimen_file
@@ -72,17 +78,35 @@ class TwinHub:
             self.t0_ns = int(t0_ns)
 
     def poll(self, t_ns: int) -> None:
+        """Advance the plant to ``t_ns``. The robot's read-out comes every tick; the sensors' data (DAQ,
+        camera, spindle, truth) come in blocks of ``sensor_block_ticks`` ticks, ending on a tick index
+        that is a multiple of it, as from a DAQ read loop of that many samples (1: every tick)."""
         if self.t0_ns is None:
             return
-        b = self.plant.advance_to((t_ns - self.t0_ns) / 1e9, controller=self.driver)
+        t_s = (t_ns - self.t0_ns) / 1e9
+        if self.sensor_block_ticks == 1:
+            b = self.plant.advance_to(t_s, controller=self.driver)
+            self._robot(b)
+            self._sensors(b)
+            return
+        plant = self.plant
+        first = plant.tick
+        self._robot(plant.advance_kinematics_to(t_s, controller=self.driver))
+        k = self.sensor_block_ticks
+        if plant.tick // k > first // k:
+            self._sensors(plant.flush_physics())
+
+    def _robot(self, b) -> None:
+        if len(b.robot_t_s):
+            self.buffers["robot"].append(RobotBlock(_ns(self.t0_ns, b.robot_t_s), b.q, b.q_cmd, b.tcp_pos,
+                                                    b.tcp_quat, b.tcp_pos_cmd))
+
+    def _sensors(self, b) -> None:
         t0 = self.t0_ns
         if len(b.daq_volts):
             self.buffers["daq"].append((int(b.daq_first_index), b.daq_volts))
         for t_s, raw, t_exp, occl in zip(b.ir_t_s, b.ir_raw, b.ir_exposure_t_s, b.ir_occluded):
             self.buffers["ir"].append((t0 + int(round(t_s * 1e9)), raw, t0 + int(round(t_exp * 1e9)), bool(occl)))
-        if len(b.robot_t_s):
-            self.buffers["robot"].append(RobotBlock(_ns(t0, b.robot_t_s), b.q, b.q_cmd, b.tcp_pos, b.tcp_quat,
-                                                    b.tcp_pos_cmd))
         if len(b.spindle_t_s):
             self.buffers["spindle"].append(SpindleBlock(_ns(t0, b.spindle_t_s), b.n_cmd, b.n_meas,
                                                         np.zeros(len(b.spindle_t_s), bool)))
@@ -229,17 +253,27 @@ class TwinRig(Rig):
     name = "twin"
 
     def __init__(self, specimen_id: str, *, seed: int = 0, v_f: float = 3.0, n: float = 20000.0, a_p: float = 1.0,
-                 protocol: str = "line", params: TwinRigParams | None = None, options: TwinOptions = TwinOptions()):
+                 protocol: str = "line", params: TwinRigParams | None = None, options: TwinOptions = TwinOptions(),
+                 sensor_block_s: float | None = None):
         """``protocol="line"``: the twin's open-loop line cut (``acq record``); ``"closed_loop"``: the
         caller commands joints and spindle through ``robot.command_joints`` and ``spindle.set_speed``.
         ``options`` (``acq.rig.TwinOptions``: transect, profile, burr wear before the session [mm^3]) go to
-        the plant and into ``describe()``."""
+        the plant and into ``describe()``. ``sensor_block_s``: the sensors' data (DAQ, camera, spindle,
+        truth) come in blocks this long [s] (whole ticks, at least one), the robot's state every tick; None: one tick for ``line``,
+        ``CLOSED_LOOP_SENSOR_BLOCK_S`` for ``closed_loop``."""
         if protocol not in ("line", "closed_loop"):
             raise ValueError(f"the twin rig runs protocol 'line' or 'closed_loop', got {protocol!r}")
         params = params or TwinRigParams()
         self.protocol = protocol
         self.driver = LineProtocol(v_f=v_f, n=n, a_p=a_p) if protocol == "line" else None
-        self.hub = TwinHub(specimen_id, seed, params, self.driver, options)
+        # closed loop: the sensors' data in 50 ms blocks, a DAQ read every 2560 samples at 51.2 kHz (the feature
+        # hop, so every F_rms window is complete when its block arrives); the robot's state every tick
+        if sensor_block_s is None:
+            sensor_block_s = params.tick_s if protocol == "line" else CLOSED_LOOP_SENSOR_BLOCK_S
+        if not (isinstance(sensor_block_s, (int, float)) and math.isfinite(sensor_block_s) and sensor_block_s > 0):
+            raise ValueError(f"sensor_block_s must be a number > 0, got {sensor_block_s!r}")
+        block = max(1, int(round(sensor_block_s / params.tick_s)))
+        self.hub = TwinHub(specimen_id, seed, params, self.driver, options, sensor_block_ticks=block)
         self.daq, self.camera = TwinDaq(self.hub), TwinCamera(self.hub)
         self.robot, self.spindle, self.truth = TwinRobot(self.hub), TwinSpindle(self.hub), TwinTruth(self.hub)
 

@@ -29,12 +29,15 @@ def test_online_labels_equal_the_offline_ones_where_both_label(rib_cuts, name):
     first_cut = env_t[np.argmax(env > level)]
     online = []
     for t, raw in s.iter_ir_frames():
-        i = min(np.searchsorted(rt, t), len(rt) - 1)
+        # the pose at the frame's time, interpolated as the offline labeller does (the nearest robot sample
+        # can put a pixel on the other side of the region's edge)
+        tip_t = np.array([np.interp(t, rt, tip[:, j]) for j in range(3)])
+        quat_t = np.array([np.interp(t, rt, quat[:, j]) for j in range(4)])
         cutting = bool(np.interp(t, env_t, (env > level).astype(float)) > 0.5)
         path = tip[(rt >= first_cut) & (rt <= t)]
         travel = float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum() * 1e3) if len(path) > 1 else 0.0
         a_p = float(acts["a_p"].to_numpy()[max(0, np.searchsorted(acts["t_ns"].to_numpy(), t, "right") - 1)])
-        online.append(lab.label(int(t), raw, tip[i], _axis(quat[i]), a_p, cutting, travel))
+        online.append(lab.label(int(t), raw, tip_t, _axis(quat_t), a_p, cutting, travel))
     ok_on = np.array([o.ok for o in online])
     ok_off = offline["label_ok"].to_numpy()
     both = ok_on & ok_off

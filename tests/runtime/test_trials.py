@@ -230,11 +230,11 @@ def test_thermal_bound_cools_a_cut_the_observer_underestimates(bundles_dir, bund
     runs = {}
     for hold in (False, True):  # the bound alone: the camera's labels would correct the blind observer too
         cfg = cfg_for(bundles_dir, tmp_path / str(hold), max_duration_s=90.0, ir_correction=IrCorrectionConfig(enabled=False),
-                      safety=replace(SafetyConfig(), dT_max_c=6.0, dT_margin_c=30.0, thermal_hold=hold))
+                      safety=replace(SafetyConfig(), dT_max_c=8.0, dT_margin_c=30.0, thermal_hold=hold))
         runs[hold] = run_trial(cfg, bundles, 0, constant=True, wrap=blind)
     off, on = runs[False], runs[True]
     assert off["completed"] and on["completed"]
-    assert off["max_dT_hat"] < 6.0 < off["max_dT"]  # the blind observer never sees the threshold
+    assert off["max_dT_hat"] < 8.0 < off["max_dT"]  # the blind observer never sees the threshold
     dwell = [i for i in on["interventions"] if i["cause"] == "temperature_dwell"]
     assert dwell and dwell[0]["action"] == "hold" and dwell[0]["source"] == "thermal bound"
     assert on["cooling_dwell_s"] > 0.5 and on["duration_s"] > off["duration_s"]

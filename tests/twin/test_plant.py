@@ -45,6 +45,35 @@ def test_chunking_is_bit_identical(profile):
     assert [b.daq_first_index for b in many] == idx.tolist()
 
 
+def test_deferred_physics_is_bit_identical_and_the_robot_comes_every_tick():
+    """A closed loop reads the robot every tick and the sensors in blocks: advance_kinematics_to, then
+    flush_physics every 5 ticks, gives advance_to's output, and the robot read-out before the physics."""
+    prof = TwinProfile.realistic()
+    one = _run("rib-01", 5, [], profile=prof)[0]
+    plant = TwinPlant(specimen_from_id("rib-01"), seed=5, rig=RIG, profile=prof)
+    proto = LineProtocol(v_f=5.0, n=20_000, a_p=1.0, pre_cut_s=0.4, settle_s=0.1)
+    robots, blocks = [], []
+    for k in range(1, 261):
+        r = plant.advance_kinematics_to(k * plant.dt, controller=proto)
+        assert len(r.robot_t_s) == 1 and plant.tick == k
+        robots.append(r)
+        if k % 5 == 0 or k == 260:
+            blocks.append(plant.flush_physics())
+            assert len(blocks[-1].truth_t_s) == 5
+    assert len(plant.flush_physics().truth_t_s) == 0  # nothing left: an empty block
+    assert _cat(blocks, "cutting").any()
+    for name in FIELDS:
+        assert np.array_equal(_cat(blocks, name), getattr(one, name)), name
+    for name in ("robot_t_s", "q", "q_cmd", "tcp_pos", "tcp_quat", "tcp_pos_cmd"):
+        assert np.array_equal(_cat(robots, name), getattr(one, name)), name
+    # advance_to after deferred ticks delivers them first
+    plant = TwinPlant(specimen_from_id("rib-01"), seed=5, rig=RIG, profile=prof)
+    proto = LineProtocol(v_f=5.0, n=20_000, a_p=1.0, pre_cut_s=0.4, settle_s=0.1)
+    plant.advance_kinematics_to(1.23, controller=proto)
+    rest = plant.advance_to(2.6, controller=proto)
+    assert np.array_equal(rest.daq_volts, one.daq_volts) and np.array_equal(rest.dT, one.dT)
+
+
 def test_seed_determinism_and_difference():
     a, b, c = _run("rib-02", 1, [], 1.2)[0], _run("rib-02", 1, [], 1.2)[0], _run("rib-02", 2, [], 1.2)[0]
     assert np.array_equal(a.daq_volts, b.daq_volts) and np.array_equal(a.ir_raw, b.ir_raw)

@@ -96,7 +96,8 @@ class ServedTwin:
         self.frames_dir = Path(frames_dir)
         if self.frames_dir.exists() and any(self.frames_dir.iterdir()):
             raise FileExistsError(f"{self.frames_dir} is not empty")
-        self.rig = TwinRig(specimen, seed=seed, protocol="closed_loop")
+        # the servers hand out whatever the plant produced up to now: its sensors' data every tick
+        self.rig = TwinRig(specimen, seed=seed, protocol="closed_loop", sensor_block_s=1e-9)
         self.params = self.rig.hub.params
         self.lifetime_s, self.camera_buffer_frames = float(lifetime_s), int(camera_buffer_frames)
         self.lock = threading.RLock()
