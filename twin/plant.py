@@ -4,7 +4,10 @@ Per tick (Python, tiny): controller callback, joint-position lag with cycle jitt
 Per advance call (vectorised over all its ticks): batched forward kinematics, the removal map (engaged
 depth, layer, hardness), cutting forces, heat, IR frames, and the 51.2 kHz DAQ synthesis. Every random
 number comes from :mod:`twin.rng` keyed by (seed, stream, tick segment), and every recursion carries its
-state, so any split of time into ``advance_to`` calls gives bit-identical output. The lab nuisances of
+state, so any split of time into ``advance_to`` calls gives bit-identical output. A closed loop that needs
+the robot every tick and the sensors in blocks advances the per-tick part alone
+(``advance_kinematics_to``) and runs the physics of a block of ticks at once (``flush_physics``), with
+the same output. The lab nuisances of
 the plant's :class:`twin.TwinProfile` (``twin.nuisance``) follow the same rules.
 """
 
