@@ -25,6 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from acq.devices.twin import CLOSED_LOOP_SENSOR_BLOCK_S, TwinRig  # noqa: E402
 from acq.rig import TwinOptions  # noqa: E402
+from twin import TwinRig as TwinRigParams  # noqa: E402
 from runtime.config import TrialConfig  # noqa: E402
 from runtime.trial import load_bundles, run_trial  # noqa: E402
 
@@ -51,7 +52,7 @@ def main() -> None:
         base = TrialConfig(policy=a.policy, observer=a.observer, out=tmp, specimen=a.specimen, protocol=a.protocol)
         bundles = load_bundles(base)
         for i in range(a.repeat):
-            order = (("tick", 0.010), ("block", CLOSED_LOOP_SENSOR_BLOCK_S))
+            order = (("tick", TwinRigParams().tick_s), ("block", CLOSED_LOOP_SENSOR_BLOCK_S))
             for name, block_s in (order if i % 2 == 0 else order[::-1]):
                 cfg = TrialConfig(policy=a.policy, observer=a.observer, out=str(Path(tmp) / f"{name}{i}"),
                                   specimen=a.specimen, protocol=a.protocol, max_duration_s=a.max_duration)

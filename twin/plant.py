@@ -95,10 +95,10 @@ class RobotTicks:
 
 @dataclass
 class _Kinematics:
-    """Ticks advanced whose physics is still to run: commands, spindle ramp, tick noise, tool rotation."""
+    """Ticks advanced whose physics is still to run: spindle command and ramp, tick noise, tool rotation,
+    and the robot's read-out (joint commands included)."""
 
     k0: int
-    q_cmd: np.ndarray
     n_cmd: np.ndarray
     n_ramp: np.ndarray
     tick_noise: np.ndarray
@@ -109,14 +109,13 @@ class _Kinematics:
     def join(cls, parts: list[_Kinematics]) -> _Kinematics:
         if len(parts) == 1:
             return parts[0]
-        cat = {f: np.concatenate([getattr(p, f) for p in parts]) for f in ("q_cmd", "n_cmd", "n_ramp",
-                                                                          "tick_noise", "rot")}
+        cat = {f: np.concatenate([getattr(p, f) for p in parts]) for f in ("n_cmd", "n_ramp", "tick_noise",
+                                                                          "rot")}
         return cls(parts[0].k0, robot=RobotTicks.join([p.robot for p in parts]), **cat)
 
     @classmethod
     def empty(cls, k0: int) -> _Kinematics:
-        return cls(k0, np.zeros((0, 7)), np.zeros(0), np.zeros(0), np.zeros((0, 24)), np.zeros((0, 3, 3)),
-                   RobotTicks.join([]))
+        return cls(k0, np.zeros(0), np.zeros(0), np.zeros((0, 24)), np.zeros((0, 3, 3)), RobotTicks.join([]))
 
 
 def _concat(blocks: list[PlantBlock], daq: np.ndarray) -> PlantBlock:
@@ -346,7 +345,7 @@ class TwinPlant:
         jit_rx = np.abs(tick_noise[:, 2:4]) * 4e-4 + 5e-4
         robot = RobotTicks(t_k + jit_rx[:, 0], q_meas + Q_NOISE_RAD * tick_noise[:, 4:11], q_cmd, pos2[:m],
                            rot_to_quat(rot2[:m]), pos2[m:])
-        self._kin.append(_Kinematics(k0, q_cmd, n_cmd, n_ramp, tick_noise, rot2[:m], robot))
+        self._kin.append(_Kinematics(k0, n_cmd, n_ramp, tick_noise, rot2[:m], robot))
 
     def _flush(self, daq_out: np.ndarray) -> PlantBlock:
         kin = _Kinematics.join(self._kin) if self._kin else None
@@ -401,7 +400,7 @@ class TwinPlant:
         return PlantBlock(
             daq_first_index=k0 * self.spt, daq_volts=volts, ir_t_s=frames[0], ir_raw=frames[1],
             ir_exposure_t_s=frames[2], ir_occluded=frames[3],
-            robot_t_s=robot.robot_t_s, q=robot.q, q_cmd=kin.q_cmd, tcp_pos=pos, tcp_quat=robot.tcp_quat,
+            robot_t_s=robot.robot_t_s, q=robot.q, q_cmd=robot.q_cmd, tcp_pos=pos, tcp_quat=robot.tcp_quat,
             tcp_pos_cmd=robot.tcp_pos_cmd,
             spindle_t_s=t_k + jit_rx[:, 1], n_cmd=n_cmd, n_meas=n_meas,
             truth_t_s=t_k, dT=dt_rise, layer=layer, hardness=hard, depth_mm=depth, cutting=cut,

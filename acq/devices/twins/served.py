@@ -90,6 +90,8 @@ class ServedTwin:
 
     def __init__(self, specimen: str, frames_dir: str | Path, *, seed: int = 0, dds_domain: int = 0,
                  lifetime_s: float = 120.0, camera_buffer_frames: int = 5):
+        from twin import TwinRig as TwinRigParams
+
         from ..twin import TwinRig
 
         self.specimen, self.seed, self.dds_domain = specimen, int(seed), int(dds_domain)
@@ -97,7 +99,7 @@ class ServedTwin:
         if self.frames_dir.exists() and any(self.frames_dir.iterdir()):
             raise FileExistsError(f"{self.frames_dir} is not empty")
         # the servers hand out whatever the plant produced up to now: its sensors' data every tick
-        self.rig = TwinRig(specimen, seed=seed, protocol="closed_loop", sensor_block_s=1e-9)
+        self.rig = TwinRig(specimen, seed=seed, protocol="closed_loop", sensor_block_s=TwinRigParams().tick_s)
         self.params = self.rig.hub.params
         self.lifetime_s, self.camera_buffer_frames = float(lifetime_s), int(camera_buffer_frames)
         self.lock = threading.RLock()
