@@ -227,6 +227,10 @@ class ClosedLoop:
         self.filter = make_filter(cfg.filter if filtering else FilterConfig(enabled=False), cfg.safety, decision)
         self._filter_floor = False  # the filter is holding the feed at its floor
         self._policy_action: tuple[float, float, float] | None = None  # the policy's newest action (filtered)
+        # the newest loaded operating point (F_rms [N], the action it was measured at): the filter's
+        # anchor while the tool is in the cut but unloaded (stopped by a dwell or a hold)
+        self._loaded_anchor: tuple[float, tuple[float, float, float]] | None = None
+        self._ramping = False  # an intervention lowered the feed: it comes back at the filter's rise rate
         self._now_ns = self.t0
         self._pending: Decision | None = None  # a decision waiting for an external action (act)
         self.schedule: Schedule | None = None  # set by begin()
@@ -500,6 +504,7 @@ class ClosedLoop:
         if not out.filtered or out.action[0] >= self.cmd.v_f:
             return
         self.rec.filter_reflexes += 1
+        self._ramping = True
         self.session.event(t_ns, "filter", {"policy": list(wanted), "sent": list(out.action), "reflex": True,
                                             "predicted_force_n": out.predicted_force_n, "predicted_cue_c": None,
                                             "admissible": out.admissible, "hold": out.hold})
@@ -507,6 +512,34 @@ class ClosedLoop:
         if abs(out.action[1] - self.cmd.n) > 1.0:
             self.cmd.n = out.action[1]
             self.rig.spindle.set_speed(self.cmd.n)
+
+    def _feed_cap(self) -> float | None:
+        """The highest feed the filter may send this decision tick [mm/s]: after an intervention (during a
+        supervisor hold, from the floor) the feed in force plus the rise rate times the decision period;
+        None when nothing has intervened since the policy's feed was last sent."""
+        c = self.filter.cfg
+        if c.feed_rise_mm_s2 is None or not (self._ramping or self.holding):
+            return None
+        base = c.feed_floor_mm_s if self.holding else max(self.cmd.v_f, c.feed_floor_mm_s)
+        return base + c.feed_rise_mm_s2 / self.cfg.decision_hz
+
+    def _force_anchor(self, f_now: float, f_ahead: float) -> tuple[float, float, tuple[float, float, float]]:
+        """(F_rms now, F_rms one hop ahead, the action they were measured at) for the filter's predictions.
+
+        While the tool cuts at or above the feed floor with a load, that is the newest window at the moving
+        action, and it becomes the anchor. When the load is gone in the middle of the cut (the feed was held
+        by a dwell or stopped at the floor, so no chip forms), the newest windows say nothing about the
+        force the next feed will meet: the bone is still there. The last loaded point is used instead, so
+        a resumption is filtered as the cut it is, not admitted at full feed because the tool is idle."""
+        moving = self._moving_action()
+        c = self.filter.cfg
+        if f_now >= c.min_force_n and moving[0] >= c.feed_floor_mm_s:
+            self._loaded_anchor = (f_now, moving)
+            return f_now, f_ahead, moving
+        if f_now < c.min_force_n and self._loaded_anchor is not None:
+            f_a, a = self._loaded_anchor
+            return f_a, max(f_a, f_ahead), a
+        return f_now, f_ahead, moving
 
     def _filtered(self, t_ns: int, d: Decision, dT_hi: float | None) -> tuple[float, float, float]:
         """The safety filter between the policy's action and the devices while cutting; a changed action is
@@ -518,10 +551,13 @@ class ClosedLoop:
                                                         last_robot_ns=None, daq_unchanged_s=0.0, f_rms_n=None,
                                                         dT_hat_c=d.dT_hat, tracking_error_mm=None,
                                                         dT_bound_c=d.dT_bound, dT_hi_c=dT_hi))[0]
+        cap = self._feed_cap()
         self._policy_action = d.action
         f_now = max(self.rec.window_f_rms[-self.filter.cfg.force_windows:], default=d.f_rms)
         f_ahead = max(f_now, self._force_ahead() or f_now)  # the force constraint looks one hop ahead
-        out = self.filter.choose(d.action, self._moving_action(), f_ahead, cue, f_heat_n=f_now)
+        f_now, f_ahead, moving = self._force_anchor(f_now, f_ahead)
+        out = self.filter.choose(d.action, moving, f_ahead, cue, f_heat_n=f_now, feed_cap_mm_s=cap)
+        self._ramping = self.holding or out.action[0] < d.action[0] - 1e-9
         if out.hold and not self._filter_floor:
             self.rec.filter_holds += 1
         self._filter_floor = out.hold

@@ -58,6 +58,10 @@ class FilterConfig:
     h = threshold - cue, the predicted h after ``horizon_s`` must be at least (1 - gamma horizon) h now, so the
     cue approaches the threshold gradually and, above it, must fall. ``dwell_margin_c``: with the filter
     the supervisor's cooling dwell starts this far above the policy threshold (the last layer).
+    ``feed_rise_mm_s2``: after an intervention (a filtered tick, a force reflex or a supervisor hold) the
+    sent feed comes back to the policy's at most this fast [mm/s per s] (None: at once). The force and the
+    heat of a resumed cut build up faster than a feature window shows them: a feed restored in one step
+    meets its full load before the next decision can see it, which is stop-and-go by another name.
     """
 
     enabled: bool = True
@@ -72,6 +76,7 @@ class FilterConfig:
     min_force_n: float = 2.0
     force_windows: int = 1
     dwell_margin_c: float = 2.0
+    feed_rise_mm_s2: float | None = 2.0
 
     def __post_init__(self):
         if not 0 < self.decay_per_s * self.horizon_s <= 1:
@@ -82,6 +87,8 @@ class FilterConfig:
             raise ValueError(f"horizon_s must be > 0, got {self.horizon_s}")
         if self.feed_steps < 1 or self.speed_steps < 0:
             raise ValueError(f"need feed_steps >= 1 and speed_steps >= 0, got {self.feed_steps}, {self.speed_steps}")
+        if self.feed_rise_mm_s2 is not None and not self.feed_rise_mm_s2 > 0:
+            raise ValueError(f"feed_rise_mm_s2 must be > 0 or None, got {self.feed_rise_mm_s2}")
         for name in ("dT_margin_c", "force_margin_n", "speed_step_rpm", "min_force_n"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
@@ -116,12 +123,13 @@ class SafetyFilter:
         self.force_model = force_model or ForceModel()
         self._predict_cue = predict_cue  # (candidates (k, 3), forces (k,), horizon_s) -> change of the cue [C]
 
-    def candidates(self, policy_action) -> np.ndarray:
-        """(k, 3) candidate actions, the policy's first; feeds at or above the floor, speeds in the rig's
-        limits, the policy's a_p."""
+    def candidates(self, policy_action, feed_cap_mm_s: float | None = None) -> np.ndarray:
+        """(k, 3) candidate actions, the policy's first; feeds at or above the floor (and the cap, when it is
+        below the policy's feed), speeds in the rig's limits, the policy's a_p."""
         c = self.cfg
         v, n, a_p = (float(x) for x in policy_action)
-        feeds = np.unique(np.r_[v * np.arange(c.feed_steps, 0, -1) / c.feed_steps, c.feed_floor_mm_s])
+        extra = [feed_cap_mm_s] if feed_cap_mm_s is not None and c.feed_floor_mm_s < feed_cap_mm_s < v else []
+        feeds = np.unique(np.r_[v * np.arange(c.feed_steps, 0, -1) / c.feed_steps, c.feed_floor_mm_s, extra])
         feeds = np.clip(feeds, c.feed_floor_mm_s, max(v, c.feed_floor_mm_s))[::-1]
         lo, hi = RIG_LIMITS["n"]
         speeds = np.clip(n + c.speed_step_rpm * np.arange(-c.speed_steps, c.speed_steps + 1), lo, hi)
@@ -140,7 +148,7 @@ class SafetyFilter:
         return thr - (1.0 - self.cfg.decay_per_s * self.cfg.horizon_s) * (thr - cue_now_c)
 
     def choose(self, policy_action, current, f_now_n: float | None, cue_now_c: float | None,
-               f_heat_n: float | None = None) -> Filtered:
+               f_heat_n: float | None = None, feed_cap_mm_s: float | None = None) -> Filtered:
         """The action to send.
 
         Parameters
@@ -152,12 +160,16 @@ class SafetyFilter:
             (None: no temperature constraint)
         f_heat_n : the F_rms [N] the heat prediction starts from, when it differs from the force
             constraint's ``f_now_n`` (which may look ahead of the newest window); None: ``f_now_n``
+        feed_cap_mm_s : the highest feed admissible this tick (the ramp back after an intervention,
+            ``FilterConfig.feed_rise_mm_s2``); None: no cap. The floor is always admissible by it.
         """
         pa = tuple(float(x) for x in policy_action)
         if not self.cfg.enabled:
             return Filtered(pa, False, None, None)
-        cand = self.candidates(pa)
+        cand = self.candidates(pa, feed_cap_mm_s)
         ok = np.ones(len(cand), bool)
+        if feed_cap_mm_s is not None:
+            ok &= cand[:, 0] <= max(feed_cap_mm_s, self.cfg.feed_floor_mm_s) + 1e-9
         force = heat_force = None
         if f_now_n is not None and f_now_n >= self.cfg.min_force_n:
             scale = self.force_model.scale(cand, current)

@@ -51,7 +51,9 @@ def main():
 @click.argument("dataset", type=click.Path())
 @click.option("--out", type=click.Path(), default="models/observer", show_default=True,
               help="Bundle folder or URL (with --ablation: parent folder of one bundle per modality).")
-@click.option("--holdout-specimen", default=None, help="Leave this specimen out of training entirely.")
+@click.option("--holdout-specimen", default=None,
+              help="Leave this specimen (or several, comma-separated: one per domain, e.g. a rib and a skull) "
+                   "out of training entirely; the upper bound is calibrated on each of them.")
 @click.option("--modality", type=click.Choice(["both", "force", "sound"]), default="both", show_default=True)
 @click.option("--ablation", is_flag=True, help="Train both, force and sound and print a comparison table.")
 @click.option("--epochs", type=click.IntRange(min=1), default=30, show_default=True)
@@ -70,6 +72,7 @@ def observer(dataset, out, holdout_specimen, modality, ablation, epochs, history
     Examples:
       train observer data/datasets/ribs --out models/observer --holdout-specimen rib-03
       train observer data/datasets/ribs --ablation --out models/ablation --epochs 10
+      train observer data/datasets/ribs-skulls --out models/observer-cranial --holdout-specimen rib-03,skull-s05
       train observer s3://lab/datasets/ribs --out s3://lab/models/observer
     """
     from training.observer.train import ObserverConfig, run

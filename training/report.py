@@ -35,7 +35,9 @@ def upper_bound_lines(ub: dict | None) -> list[str]:
         return [f"- upper bound dT_hi: not calibrated ({(ub or {}).get('error', 'no figures')})"]
     out = [f"- upper bound dT_hi = dT_hat + {ub['q_c']:.2f} C x w(OOD score), split-conformal at alpha "
            f"{ub['alpha']:g} on the {ub['calibration']} ({ub['n_cal']} labels)"]
-    for name, sp in ub.get("splits", {}).items():
+    rows = [(name, sp) for name, sp in ub.get("splits", {}).items()]
+    rows += [(f"held-out {spec}", sp) for spec, sp in ub.get("holdout_specimens", {}).items()]
+    for name, sp in rows:
         out.append(f"  - {name}: coverage {sp['coverage']:.3f}, mean width {sp['width_mean_c']:.2f} C, mean OOD score "
                    f"{sp['ood_score_mean']:.2f} ({sp['ood_share_outside']:.1%} of windows outside the support)")
     return out

@@ -113,3 +113,14 @@ def test_heat_is_predicted_from_f_heat_while_the_force_constraint_looks_ahead():
     assert out.filtered and out.predicted_force_n <= 26.5  # the constraint from the look-ahead force
     flt.choose(CUR, CUR, f_now_n=30.0, cue_now_c=20.0)
     assert np.allclose(seen["force"], 30.0 * model.scale(cand, CUR))  # no f_heat_n: the same force
+
+
+def test_a_feed_cap_ramps_the_feed_back_and_the_floor_stays_admissible():
+    flt = SafetyFilter(FilterConfig(), 27.0, 30.0)
+    out = flt.choose(CUR, CUR, f_now_n=10.0, cue_now_c=None, feed_cap_mm_s=1.3)
+    assert out.filtered and out.admissible and out.action == (1.3, CUR[1], CUR[2])  # the cap itself, same speed
+    low = flt.choose(CUR, CUR, f_now_n=10.0, cue_now_c=None, feed_cap_mm_s=0.1)  # a cap below the floor
+    assert low.action[0] == FilterConfig().feed_floor_mm_s and low.hold
+    assert not flt.choose(CUR, CUR, f_now_n=10.0, cue_now_c=None, feed_cap_mm_s=5.0).filtered  # above the policy
+    with pytest.raises(ValueError, match="feed_rise"):
+        FilterConfig(feed_rise_mm_s2=0.0)

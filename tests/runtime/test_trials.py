@@ -375,3 +375,29 @@ def test_the_safety_filter_slows_the_learned_policy_under_a_low_force_threshold(
     # between decisions the reflex predicts the force limit for what it sends
     assert all(f["predicted_force_n"] <= 12.0 - FilterConfig().force_margin_n + 1e-9 for f in reflex if f["admissible"])
     assert on["feed_holds"] == on["supervisor_holds"] + on["filter_holds"]
+
+
+def test_after_an_intervention_the_feed_comes_back_at_the_filters_rise_rate(bundles_dir, bundles, tmp_path):
+    """Under a low force threshold the filter trims the learned policy's feed again and again. After each
+    filtered tick the next sent feed rises at most ``feed_rise_mm_s2`` / decision rate above the one in
+    force; with the ramp off the feed jumps back to the policy's in one tick."""
+    from dataclasses import replace
+
+    from runtime.config import SafetyConfig
+    from runtime.safety_filter import FilterConfig
+
+    def jumps(rise):
+        out = tmp_path / str(rise)
+        cfg = cfg_for(bundles_dir, out, max_duration_s=40.0, filter=FilterConfig(feed_rise_mm_s2=rise),
+                      safety=replace(SafetyConfig(), f_max_n=12.0, force_margin_n=40.0))
+        s = run_trial(cfg, bundles, 0, constant=False)
+        ev = pl.read_parquet(out / s["session"] / "events.parquet")
+        filtered = {t for t, d in zip(*ev.filter(pl.col("kind") == "filter")[["t_ns", "detail"]])
+                    if not json.loads(d).get("reflex") and json.loads(d)["sent"][0] < json.loads(d)["policy"][0]}
+        acts = [(t, json.loads(d)["v_f"]) for t, d in zip(*ev.filter(pl.col("kind") == "action")[["t_ns", "detail"]])]
+        assert len(filtered) > 5
+        return [v1 - v0 for (t0, v0), (_, v1) in zip(acts, acts[1:]) if t0 in filtered]
+
+    step = 2.0 / 10.0  # 2 mm/s per s at the 10 Hz decision rate
+    assert max(jumps(2.0)) <= step + 1e-9
+    assert max(jumps(None)) > 3 * step

@@ -72,3 +72,41 @@ def test_the_observer_bundle_carries_a_calibrated_upper_bound(trained_observer, 
     dT_hat = obs.predict_latest(rows)
     hi, score = obs.upper_latest(rows, dT_hat)
     assert hi >= dT_hat and score >= 0.0
+
+
+def test_per_specimen_calibration_takes_the_worst_specimen():
+    rng = np.random.default_rng(4)
+    ood = fit_ood(rng.standard_normal((100, 3, 2)))
+    # specimen a: many small errors; b (another domain): fewer, larger, shifted
+    r = np.concatenate([rng.normal(0.0, 1.0, 4000), rng.normal(3.0, 2.0, 400)])
+    g = np.array(["a"] * 4000 + ["b"] * 400)
+    z = np.zeros(len(r))
+    pooled = calibrate(r, z, z, ood, alpha=0.05)
+    per = calibrate(r, z, z, ood, alpha=0.05, groups=g)
+    only_b = calibrate(r[g == "b"], z[g == "b"], z[g == "b"], ood, alpha=0.05)
+    assert per.q_c == only_b.q_c > pooled.q_c
+    assert coverage(r[g == "b"], per.upper(z[g == "b"], z[g == "b"])) >= 0.95
+    assert coverage(r[g == "b"], pooled.upper(z[g == "b"], z[g == "b"])) < 0.9  # pooled: a decides
+    with pytest.raises(ValueError, match="of b are too few"):
+        calibrate(r[:4050], z[:4050], z[:4050], ood, alpha=0.01, groups=g[:4050])
+    with pytest.raises(ValueError, match="one entry per residual"):
+        calibrate(r, z, z, ood, groups=g[:10])
+
+
+def test_two_held_out_specimens_each_calibrate_the_bound(synth_dataset, tiny_observer_config, tmp_path):
+    from training.observer.train import ObserverConfig, run
+
+    m = run(tiny_observer_config(synth_dataset, tmp_path / "o2", holdout_specimen="rib-03, rib-02", epochs=2,
+                                 history=6))
+    ub = m["upper_bound"]
+    assert ub["calibration"] == "held-out specimens rib-03, rib-02"
+    per = ub["holdout_specimens"]
+    assert set(per) == {"rib-02", "rib-03"} and all(v["coverage"] >= 0.99 - 1e-9 for v in per.values())
+    assert m["holdout"]["n"] == sum(v["n"] for v in per.values())
+    from training.report import upper_bound_lines
+    lines = upper_bound_lines(ub)
+    assert any(line.strip().startswith("- held-out rib-02: coverage") for line in lines)
+    assert ObserverConfig("d", "o", holdout_specimen="a,b,a").holdout_specimens == ("a", "b")
+    from training.errors import UsageError
+    with pytest.raises(UsageError, match="names no specimen"):
+        ObserverConfig("d", "o", holdout_specimen=" , ")

@@ -61,7 +61,16 @@ class ObserverConfig:
     ood_gain: float = 1.0
     ood_cap: float = 2.0
 
+    @property
+    def holdout_specimens(self) -> tuple[str, ...]:
+        """The held-out specimen ids (``holdout_specimen`` is one id or several, comma-separated)."""
+        if not self.holdout_specimen:
+            return ()
+        return tuple(dict.fromkeys(p.strip() for p in self.holdout_specimen.split(",") if p.strip()))
+
     def __post_init__(self):
+        if self.holdout_specimen is not None and not self.holdout_specimens:
+            raise UsageError(f"holdout_specimen names no specimen: {self.holdout_specimen!r}")
         if self.epochs < 1:
             raise UsageError(f"epochs must be >= 1, got {self.epochs}")
         if self.history < 1:
@@ -126,31 +135,43 @@ def _bound_runs(ds: Dataset, sessions: list[str]):
                g["dT_label"].cast(float).fill_null(np.nan).to_numpy(), g["label_ok"].to_numpy())
 
 
-def _upper_bound(config: ObserverConfig, cut: dict, p_test, p_hold):
-    """The conformal upper bound (``training.observer.uncertainty``), calibrated on the held-out specimen
-    (else the test sessions), and its figures: coverage and mean width per split, mean OOD score per split.
-    (None, {"error": ...}) when there are too few labels to calibrate."""
+def _upper_bound(config: ObserverConfig, cut: dict, p_test, p_hold, spec_of: dict[str, str]):
+    """The conformal upper bound (``training.observer.uncertainty``), calibrated on the held-out specimens
+    (each its own quantile, the largest kept; else the test sessions), and its figures: coverage and mean
+    width per split and per held-out specimen, mean OOD score per split. (None, {"error": ...}) when there
+    are too few labels to calibrate."""
     ood = fit_ood(cut["train"].x, seed=config.seed)
     use_holdout = p_hold is not None
     cal, pred = (cut["holdout"], p_hold) if use_holdout else (cut["test"], p_test)
     if pred is None:
         return None, {"error": "no labelled held-out or test windows to calibrate on"}
-    name = f"held-out specimen {config.holdout_specimen}" if use_holdout else "test sessions (known specimens)"
+    held = config.holdout_specimens
+    name = (f"held-out specimen{'s' if len(held) > 1 else ''} {', '.join(held)}" if use_holdout
+            else "test sessions (known specimens)")
     ok = cal.ok
+    groups = np.asarray([spec_of[s] for s in cal.session[ok]]) if use_holdout else None
     try:
         ub = calibrate(cal.truth[ok], pred[ok], ood.score(cal.x[ok]), ood, config.upper_alpha, config.ood_gain, name,
-                       config.ood_cap)
+                       config.ood_cap, groups=groups)
     except ValueError as exc:
         return None, {"error": str(exc)}
     out = {"calibration": name, "alpha": ub.alpha, "q_c": ub.q_c, "ood_gain": ub.ood_gain, "n_cal": ub.n_cal,
            "ood_d_ref": ood.d_ref, "splits": {}}
+
+    def figures(sp, p, keep):
+        score = ood.score(sp.x[keep])
+        return {"coverage": coverage(sp.truth[keep], ub.upper(p[keep], score)),
+                "width_mean_c": float(ub.width(score).mean()), "ood_score_mean": float(score.mean()),
+                "ood_share_outside": float((score > 1).mean()), "n": int(keep.sum())}
+
     for split_name, sp, p in (("test", cut["test"], p_test), ("holdout", cut["holdout"], p_hold)):
         if p is None or sp is None or not sp.ok.any():
             continue
-        score = ood.score(sp.x[sp.ok])
-        hi = ub.upper(p[sp.ok], score)
-        out["splits"][split_name] = {"coverage": coverage(sp.truth[sp.ok], hi), "width_mean_c": float(ub.width(score).mean()),
-                                     "ood_score_mean": float(score.mean()), "ood_share_outside": float((score > 1).mean())}
+        out["splits"][split_name] = figures(sp, p, sp.ok)
+    if use_holdout and len(held) > 1:
+        spec = np.asarray([spec_of[s] for s in cal.session])
+        out["holdout_specimens"] = {h: figures(cal, pred, cal.ok & (spec == h)) for h in held
+                                    if (cal.ok & (spec == h)).any()}
     return ub, out
 
 
@@ -192,11 +213,17 @@ def fit_normalisation(ds: Dataset, sessions: list[str], cols: list[str]) -> dict
             "target_mean": float(y.mean()), "target_std": float(max(y.std(), 1e-6))}
 
 
+def _specimen_of(ds: Dataset) -> dict[str, str]:
+    """Session id -> specimen id."""
+    return dict(zip(ds.frame["session_id"].to_list(), ds.frame["specimen"].to_list()))
+
+
 def _session_splits(ds: Dataset, config: ObserverConfig) -> dict[str, list[str]]:
-    """Sessions per split: the holdout specimen's, then train / val / test of the others (by session)."""
-    spec_of = dict(zip(ds.frame["session_id"].to_list(), ds.frame["specimen"].to_list()))
-    pool = [s for s in ds.sessions if spec_of[s] != config.holdout_specimen]
-    holdout = [s for s in ds.sessions if spec_of[s] == config.holdout_specimen]
+    """Sessions per split: the holdout specimens', then train / val / test of the others (by session)."""
+    spec_of = _specimen_of(ds)
+    held = set(config.holdout_specimens)
+    pool = [s for s in ds.sessions if spec_of[s] not in held]
+    holdout = [s for s in ds.sessions if spec_of[s] in held]
     train_s, val_s, test_s = split_sessions(pool, config.seed, config.val_fraction, config.test_fraction)
     return {"train": train_s, "val": val_s, "test": test_s, "holdout": holdout}
 
@@ -260,8 +287,9 @@ def run(config: ObserverConfig, progress: Callable[[dict], None] | None = None) 
     check_target(Path(config.out), config.overwrite)
     ds = load_dataset(config.dataset)
     cols = modality_columns(ds.observer_columns, config.modality, ds.manifest.get("observer_modalities"))
-    if config.holdout_specimen is not None and config.holdout_specimen not in ds.specimens:
-        raise UsageError(f"holdout specimen {config.holdout_specimen!r} is not in the dataset "
+    missing = [h for h in config.holdout_specimens if h not in ds.specimens]
+    if missing:
+        raise UsageError(f"holdout specimen {missing[0]!r} is not in the dataset "
                          f"(specimens: {', '.join(ds.specimens)})")
     with torch_threads(config.threads), seeded_torch(config.seed), deterministic_torch(device == "cpu"):
         splits = _session_splits(ds, config)
@@ -299,7 +327,7 @@ def _write_observer(config: ObserverConfig, ds: Dataset, cols: list[str], norm: 
     m_test, p_test = _predictions(obs, cut["test"])
     m_hold, p_hold = _predictions(obs, cut["holdout"])
     holdout = splits["holdout"]
-    upper, upper_metrics = _upper_bound(config, cut, p_test, p_hold)
+    upper, upper_metrics = _upper_bound(config, cut, p_test, p_hold, _specimen_of(ds))
     if upper is not None:
         full_cfg["upper_bound"] = upper.to_dict()
     metrics = {"test": m_test, "holdout": m_hold, "best_val_loss": best, "upper_bound": upper_metrics,

@@ -140,9 +140,26 @@ def conformal_quantile(scores: np.ndarray, alpha: float) -> float:
 
 
 def calibrate(dT_true, dT_hat, ood_score, ood: OodModel, alpha: float = 0.01, ood_gain: float = 1.0,
-              calibration: str = "", ood_cap: float = 2.0) -> UpperBound:
-    """The upper bound from calibration residuals (labelled windows of a specimen the observer was not
-    trained on). ``q_c`` is never below 0 (dT_hi >= dT_hat)."""
+              calibration: str = "", ood_cap: float = 2.0, groups=None) -> UpperBound:
+    """The upper bound from calibration residuals (labelled windows of specimens the observer was not
+    trained on). ``q_c`` is never below 0 (dT_hi >= dT_hat).
+
+    ``groups`` (n,), optional: the specimen of each residual. Then each specimen gets its own conformal
+    quantile and ``q_c`` is the largest: the bound then holds at level ``1 - alpha`` on each held-out
+    specimen, not only on their pooled windows (where the specimen with most labels would decide), and
+    a new specimen's quantile exceeds the largest of K held-out ones with probability at most
+    1 / (K + 1) when the specimens are exchangeable.
+
+    >>> rng = np.random.default_rng(1)
+    >>> ood = fit_ood(rng.standard_normal((50, 2, 1)))
+    >>> r = np.concatenate([rng.normal(0, 1, 400), rng.normal(0, 3, 400)])  # two specimens, one worse
+    >>> g = np.repeat(["a", "b"], 400)
+    >>> zeros = np.zeros(800)
+    >>> pooled = calibrate(r, zeros, zeros, ood, 0.05).q_c
+    >>> per = calibrate(r, zeros, zeros, ood, 0.05, groups=g).q_c
+    >>> bool(per > pooled), bool(np.mean(r[400:] <= per) >= 0.95)
+    (True, True)
+    """
     if ood_cap < 1:
         raise ValueError(f"ood_cap must be >= 1, got {ood_cap}")
     r = np.asarray(dT_true, float) - np.asarray(dT_hat, float)
@@ -150,11 +167,24 @@ def calibrate(dT_true, dT_hat, ood_score, ood: OodModel, alpha: float = 0.01, oo
     keep = np.isfinite(r) & np.isfinite(w)
     if keep.sum() < 20:
         raise ValueError(f"need at least 20 calibration labels for the upper bound, got {int(keep.sum())}")
-    q = conformal_quantile(r[keep] / w[keep], alpha)
-    if not math.isfinite(q):
-        raise ValueError(f"{int(keep.sum())} calibration labels are too few for alpha = {alpha} "
-                         f"(need at least {math.ceil(1 / alpha) - 1})")
+    scaled = r / np.where(keep, w, 1.0)
+    if groups is None:
+        q = _group_quantile(scaled[keep], alpha)
+    else:
+        g = np.asarray(groups)
+        if g.shape != r.shape:
+            raise ValueError(f"groups must have one entry per residual ({r.shape}), got {g.shape}")
+        q = max(_group_quantile(scaled[keep & (g == k)], alpha, str(k)) for k in dict.fromkeys(g[keep].tolist()))
     return UpperBound(max(0.0, q), ood, alpha, ood_gain, calibration, int(keep.sum()), ood_cap)
+
+
+def _group_quantile(scores: np.ndarray, alpha: float, name: str = "") -> float:
+    q = conformal_quantile(scores, alpha)
+    if not math.isfinite(q):
+        where = f" of {name}" if name else ""
+        raise ValueError(f"{len(scores)} calibration labels{where} are too few for alpha = {alpha} "
+                         f"(need at least {math.ceil(1 / alpha) - 1})")
+    return q
 
 
 def coverage(dT_true, dT_hi) -> float | None:
