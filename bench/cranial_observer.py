@@ -12,9 +12,11 @@ conformal quantile, the larger kept).
 Steps, each the command a lab would run (all with the bundles of ``macro demo --out DEMO``):
 
 1. ``runtime eval --population T --kind skull --prefix P --baseline unfiltered,paper``: T
-   training skulls, each cut three ways (the learned policy with and without the safety filter, and the
-   paper's constant), so the labels reach both sides of the 30 C limit;
-2. ``features build`` of those flaps into a copy of the demo's rib dataset;
+   training skulls, each cut by the learned policy with and without the safety filter and by the
+   paper's constant;
+2. ``features build`` of the unfiltered and the constant flaps (the hotter two, so the labels reach both
+   sides of the 30 C limit; the filtered flap has the same session name as the unfiltered one) into a
+   copy of the demo's rib dataset;
 3. ``train observer`` on it, holding out the demo's rib and the last training skull;
 4. ``runtime run`` of the learned policy behind the filter on E skulls of another prefix, once with each
    observer (the same policy bundle: only the observer differs).
@@ -23,6 +25,8 @@ The table gives, per observer over the E evaluation skulls (the unit): dT_hi's c
 and its mean width, the observer's MAE, the cue coverage, max true dT, time over 30 C and 27 N, feed
 holds and cut time; the cranial observer's values against the rib one's as ratios, with the paired
 Wilcoxon p over skulls. About 25 minutes on 2 cores for T = 6, E = 10.
+
+Finished flaps and a trained bundle in --work are reused: delete it to measure anew.
 
     python bench/cranial_observer.py --demo data/demo --work /tmp/cranial [--train-skulls 6]
         [--eval-skulls 10] [--train-prefix cranialtrain] [--eval-prefix cranialeval] [--workers 2]
@@ -80,11 +84,11 @@ def train_cranial_observer(demo: Path, work: Path, n_train: int, prefix: str, wo
     sh("runtime", "eval", "--population", str(n_train), "--kind", "skull", "--prefix", prefix,
        "--policy", str(demo / "models/policy"), "--observer", str(demo / "models/observer"), "--out", str(flaps),
        "--baseline", "unfiltered,paper", "--workers", str(workers))
-    stage(f"{3 * n_train} training flaps on {n_train} skulls", t0)
+    stage(f"{3 * n_train} training flaps on {n_train} skulls ({2 * n_train} go into the dataset)", t0)
     if not dataset.is_dir():
         shutil.copytree(demo / "dataset", dataset.with_name("dataset.part"), dirs_exist_ok=True)
         dataset.with_name("dataset.part").rename(dataset)
-    for sub in ("learned", "unfiltered", "paper"):
+    for sub in ("unfiltered", "paper"):
         sh("features", "build", str(flaps / sub), "--out", str(dataset), "--workers", str(workers))
     stage("features of the flaps added to the rib dataset", t0)
     rib_holdout = json.loads((demo / "models/observer/config.json").read_text())["holdout_specimen"]

@@ -157,6 +157,12 @@ def build_dataset(cfg: BuildConfig, on_progress: Callable[[str, str], None] | No
             report.skipped[f.name] = f"unreadable manifest ({exc})"
             continue
         entry = prev.get(f.name)
+        source = entry.get("source") if entry else None
+        if source and source != str(f.resolve()) and (out / entry["file"]).is_file():
+            report.skipped[f.name] = (f"a session of this name from {source} is already in {out}; rename one, "
+                                      "or build into another --out")
+            inputs[f.name] = entry
+            continue
         if entry and entry.get("digest") == digest and (out / entry["file"]).is_file():
             inputs[f.name] = entry
             report.kept.append(f.name)
@@ -170,6 +176,7 @@ def build_dataset(cfg: BuildConfig, on_progress: Callable[[str, str], None] | No
         sid, rel, rows, info = result
         m = json.loads((folder / "session.json").read_text())
         inputs[folder.name] = {"session_id": sid, "file": rel, "rows": rows, "digest": digest,
+                               "source": str(folder.resolve()),
                                "specimen": m["specimen"]["id"], "transect": m["specimen"].get("transect"),
                                "seed": m.get("seed"),
                                "sha256": {n: m["files"].get(n, {}).get("sha256") for n in INPUT_FILES},
@@ -194,6 +201,10 @@ def build_dataset(cfg: BuildConfig, on_progress: Callable[[str, str], None] | No
                 status = "built"
             if on_progress:
                 on_progress(f.name, status)
+    # sessions built earlier from other folders stay in the dataset (their rows are loaded): keep them listed
+    for name, entry in prev.items():
+        if name not in inputs and (out / entry["file"]).is_file():
+            inputs[name] = entry
     manifest = {
         "format": DATASET_FORMAT,
         "software_version": SOFTWARE_VERSION,
@@ -204,7 +215,7 @@ def build_dataset(cfg: BuildConfig, on_progress: Callable[[str, str], None] | No
                                 "sound": [c for c in spec.feature_names if not c.startswith("f")]},
         "action_columns": ["v_f", "n", "a_p"],
         "label_column": "dT_label",
-        "rows": report.rows,
+        "rows": int(sum(e["rows"] for e in inputs.values())),
         "inputs": {k: inputs[k] for k in sorted(inputs)},
         "skipped": report.skipped,
     }

@@ -80,6 +80,22 @@ def test_a_broken_session_is_skipped_by_name_and_the_rest_built(rib_cuts, tmp_pa
     assert r.exit_code == 0 and "rib-01" in r.output and "label coverage" in r.output
 
 
+def test_two_folders_into_one_dataset_keep_both_and_a_name_clash_is_refused(rib_cuts, tmp_path):
+    first, second, out = tmp_path / "grid", tmp_path / "random", tmp_path / "ds"
+    shutil.copytree(rib_cuts / "cut-a", first / "cut-a")
+    shutil.copytree(rib_cuts / "cut-b", second / "cut-b")
+    shutil.copytree(rib_cuts / "cut-b", second / "cut-a")  # another recording under the same name
+    build_dataset(BuildConfig(sessions=first, out=out))
+    before = (out / json.loads((out / "dataset.json").read_text())["inputs"]["cut-a"]["file"]).read_bytes()
+    report = build_dataset(BuildConfig(sessions=second, out=out))
+    assert report.built == ["cut-b"] and "already in" in report.skipped["cut-a"]
+    manifest, df = load_dataset(out)
+    assert sorted(manifest["inputs"]) == ["cut-a", "cut-b"]  # the first folder's session is still listed
+    assert manifest["inputs"]["cut-a"]["source"] == str((first / "cut-a").resolve())
+    assert manifest["rows"] == df.height == sum(e["rows"] for e in manifest["inputs"].values())
+    assert (out / manifest["inputs"]["cut-a"]["file"]).read_bytes() == before  # not overwritten
+
+
 def test_other_spec_into_the_same_dataset_is_refused(dataset, rib_cuts):
     out, _ = dataset
     with pytest.raises(ValueError, match="FeatureSpec"):
