@@ -35,10 +35,19 @@ INPUT_FILES = ("force.parquet", "audio.parquet", "ir.parquet", "robot.parquet", 
 
 @dataclass(frozen=True)
 class BuildConfig:
+    """``source``: where the sessions come from as the user named them, recorded per session in the
+    manifest (a URL when ``sessions`` is its local copy; None: ``sessions`` resolved)."""
+
     sessions: Path
     out: Path
     spec: FeatureSpec = field(default_factory=FeatureSpec)
     workers: int = 1
+    source: str | None = None
+
+    def source_of(self, folder: Path) -> str:
+        """The manifest's ``source`` of one session folder."""
+        root = self.source.rstrip("/") if self.source else str(Path(self.sessions).resolve())
+        return root if Path(folder).resolve() == Path(self.sessions).resolve() else f"{root}/{Path(folder).name}"
 
 
 @dataclass
@@ -158,7 +167,7 @@ def build_dataset(cfg: BuildConfig, on_progress: Callable[[str, str], None] | No
             continue
         entry = prev.get(f.name)
         source = entry.get("source") if entry else None
-        if source and source != str(f.resolve()) and (out / entry["file"]).is_file():
+        if source and source != cfg.source_of(f) and (out / entry["file"]).is_file():
             report.skipped[f.name] = (f"a session of this name from {source} is already in {out}; rename one, "
                                       "or build into another --out")
             inputs[f.name] = entry
@@ -176,7 +185,7 @@ def build_dataset(cfg: BuildConfig, on_progress: Callable[[str, str], None] | No
         sid, rel, rows, info = result
         m = json.loads((folder / "session.json").read_text())
         inputs[folder.name] = {"session_id": sid, "file": rel, "rows": rows, "digest": digest,
-                               "source": str(folder.resolve()),
+                               "source": cfg.source_of(folder),
                                "specimen": m["specimen"]["id"], "transect": m["specimen"].get("transect"),
                                "seed": m.get("seed"),
                                "sha256": {n: m["files"].get(n, {}).get("sha256") for n in INPUT_FILES},

@@ -82,7 +82,8 @@ def build_cmd(sessions, out, spec_file, workers, executor, ray_address, retries,
         if total == 0:
             raise UsageError(f"no sessions (folders with session.json) under {display(sessions)}")
         with usage_errors():
-            cfg = BuildConfig(sessions=Path(local), out=Path(local_out), spec=spec, workers=max(1, workers))
+            cfg = BuildConfig(sessions=Path(local), out=Path(local_out), spec=spec, workers=max(1, workers),
+                              source=str(sessions) if is_remote(sessions) else None)
         with executor_session(ex), usage_errors(), LazyProgress(
                 TextColumn("[bold]features"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.description}"),
                 TextColumn("{task.fields[tasks]}"), TimeElapsedColumn(), console=err, total=total, tasks="") as bar:
