@@ -13,6 +13,7 @@ on a rib), so the p99 rests on a few dozen ticks rather than one or two. Each se
 side: with the lean NumPy passes the runtime uses, and with the same networks through PyTorch per tick.
 
 Usage: python bench/runtime.py --policy models/policy --observer models/observer [--specimen rib-02]
+       [--protocol line|spiral]
        [--trials 3] [--live] [--served]
 """
 
@@ -54,6 +55,8 @@ def main() -> None:
     ap.add_argument("--policy", type=Path, default=Path("models/policy"))
     ap.add_argument("--observer", type=Path, default=Path("models/observer"))
     ap.add_argument("--specimen", default="rib-02")
+    ap.add_argument("--protocol", choices=("line", "spiral"), default=None,
+                    help="default: line on a rib, spiral on a skull")
     ap.add_argument("--trials", type=int, default=3, help="trials per mode, pooled for the percentiles")
     ap.add_argument("--served", action="store_true", help="also a wall-clock trial through the real protocols")
     ap.add_argument("--live", action="store_true", help="compare with the live view and one client instead of PyTorch")
@@ -81,7 +84,9 @@ def main() -> None:
     ClosedLoop.decision_tick, ClosedLoop.servo_tick = dec, srv
     histories = []
     with tempfile.TemporaryDirectory() as tmp:
-        cfgs = {m: TrialConfig(policy=a.policy, observer=a.observer, out=Path(tmp) / m, specimen=a.specimen)
+        protocol = a.protocol or ("spiral" if a.specimen.startswith("skull") else "line")
+        cfgs = {m: TrialConfig(policy=a.policy, observer=a.observer, out=Path(tmp) / m, specimen=a.specimen,
+                               protocol=protocol)
                 for m in modes}
         bundles = {m: load_bundles(cfgs[m]) for m in modes}
         if not a.live:
