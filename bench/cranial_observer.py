@@ -122,14 +122,15 @@ def table(rib: list[dict], cranial: list[dict]) -> list[str]:
         def cell(v):
             return f"{fmt.format(np.nanmean(v))} ({fmt.format(np.nanmin(v))} to {fmt.format(np.nanmax(v))})"
 
-        ratio = np.nanmean(b) / np.nanmean(a) if np.nanmean(a) else float("nan")
+        ratio = f"{np.nanmean(b) / np.nanmean(a):.2f}x" if np.nanmean(a) else "-"
         if lower is None:
             wins = "-"
         else:
             better = (b < a) if lower else (b > a)
             wins = f"{int(better.sum())}/{len(a)}"
-        p = wilcoxon_p(b, a)
-        lines.append(f"| {label} | {cell(a)} | {cell(b)} | {ratio:.2f}x | {wins} | "
+        keep = np.isfinite(a) & np.isfinite(b)
+        p = wilcoxon_p(b[keep], a[keep]) if keep.any() else None
+        lines.append(f"| {label} | {cell(a)} | {cell(b)} | {ratio} | {wins} | "
                      f"{'-' if p is None else f'{p:.2g}'} |")
     return lines
 
