@@ -149,7 +149,8 @@ def _upper_bound(config: ObserverConfig, cut: dict, p_test, p_hold, spec_of: dic
     name = (f"held-out specimen{'s' if len(held) > 1 else ''} {', '.join(held)}" if use_holdout
             else "test sessions (known specimens)")
     ok = cal.ok
-    groups = np.asarray([spec_of[s] for s in cal.session[ok]]) if use_holdout else None
+    spec = np.asarray([spec_of[s] for s in cal.session]) if use_holdout else None  # per calibration window
+    groups = spec[ok] if use_holdout else None
     try:
         ub = calibrate(cal.truth[ok], pred[ok], ood.score(cal.x[ok]), ood, config.upper_alpha, config.ood_gain, name,
                        config.ood_cap, groups=groups)
@@ -169,7 +170,6 @@ def _upper_bound(config: ObserverConfig, cut: dict, p_test, p_hold, spec_of: dic
             continue
         out["splits"][split_name] = figures(sp, p, sp.ok)
     if use_holdout and len(held) > 1:
-        spec = np.asarray([spec_of[s] for s in cal.session])
         out["holdout_specimens"] = {h: figures(cal, pred, cal.ok & (spec == h)) for h in held
                                     if (cal.ok & (spec == h)).any()}
     return ub, out
