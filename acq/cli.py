@@ -57,7 +57,7 @@ def main() -> None:
 @click.option("--seed", type=int, default=0, show_default=True, help="Twin seed (sensor noise, micro-variation).")
 @click.option("--transect", type=click.IntRange(min=0), default=0, show_default=True,
               help="Twin: which line across the specimen to cut (each has its own thickness, pores, surface).")
-@click.option("--twin-profile", type=click.Choice(["realistic", "ideal"]), default="realistic", show_default=True,
+@click.option("--twin-profile", type=click.Choice(TWIN_PROFILES), default="realistic", show_default=True,
               help="Twin: 'realistic' adds a lab's nuisances (burr wear, irrigation, drift, noise); see docs/twin.md.")
 @click.option("--tool-wear", type=click.FloatRange(min=0), default=0.0, show_default=True,
               help="Twin: volume [mm^3] the burr removed before this session (0: a new burr).")
@@ -133,7 +133,7 @@ def _record_with_progress(cfg: RecordConfig, view=None):
               help="Session i on a specimen cuts line first+i across it (give another campaign other lines).")
 @click.option("--tool-life", type=click.IntRange(min=1), default=10, show_default=True,
               help="Sessions per burr; a new burr is a tool_change event.")
-@click.option("--twin-profile", type=click.Choice(["realistic", "ideal"]), default="realistic", show_default=True)
+@click.option("--twin-profile", type=click.Choice(TWIN_PROFILES), default="realistic", show_default=True)
 @executor_options
 def campaign_cmd(grid, specimens, out, seed, workers, duration, limit, every, hold, first_transect, tool_life,
                  twin_profile, executor, ray_address, retries):

@@ -79,7 +79,7 @@ _ACTION = {"type": "object", "properties": {"v_f": _NUM, "n": _NUM, "a_p": _NUM}
 JSON_TOPICS = {
     TOPIC_FORCE: {"fx": _NUM, "fy": _NUM, "fz": _NUM, "f": _NUM, "f_max": _NUM},
     TOPIC_F_RMS: {"f_rms": _NUM, "f_max": _NUM},
-    TOPIC_BELIEF: {"dT_hat": _NUM, "dT_hi": _NUM, "dT_bound": _NUM, "dT_safe": _NUM, "dT_max": _NUM,
+    TOPIC_BELIEF: {"dT_hat": _NUM, "dT_hi": _NUM, "dT_bound": _NUM, "dT_groove": _NUM, "dT_safe": _NUM, "dT_max": _NUM,
                    "f_rms": _NUM, "s_ent": _NUM, "ood": _NUM, "ir_bias": _NUM,
                    "p": {"type": "array", "items": {"type": "number"}}},
     TOPIC_ACTION: {"policy": _ACTION, "sent": _ACTION, "source": {"type": "string"}},

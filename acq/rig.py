@@ -7,6 +7,8 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
+from twin.profile import PROFILES
+
 from .devices.base import DaqDevice, Device, RobotState, Spindle, ThermalCamera
 
 
@@ -42,7 +44,7 @@ class Rig(ABC):
         """The manifest's ``rig`` entry."""
 
 
-TWIN_PROFILES = ("realistic", "ideal")
+TWIN_PROFILES = PROFILES
 """The twin's profiles (``twin.TwinProfile``): ``realistic``, the default, adds a lab's nuisances."""
 
 

@@ -37,38 +37,12 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
-import subprocess
 import sys
 import time
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
-import numpy as np
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from runtime.stats import wilcoxon_p  # noqa: E402
-
-BIN = Path(sys.executable).parent
-ROWS = (  # (summary key, label, format, lower is better)
-    ("dT_hi_coverage", "dT_hi coverage", "{:.3f}", False),
-    ("dT_hi_width_c", "dT_hi mean width [C]", "{:.1f}", True),
-    ("observer_mae_c", "observer MAE [C]", "{:.2f}", True),
-    ("observer_bias_c", "observer bias [C]", "{:+.2f}", None),
-    ("cue_coverage", "safety cue coverage", "{:.3f}", False),
-    ("max_dT", "max true dT [C]", "{:.1f}", True),
-    ("time_over_dT_s", "time > 30 C [s]", "{:.2f}", True),
-    ("time_over_force_s", "time > 27 N [s]", "{:.2f}", True),
-    ("feed_holds", "feed holds", "{:.1f}", True),
-    ("duration_s", "cut time [s]", "{:.0f}", True),
-)
-
-
-def sh(*args: str) -> None:
-    """Run one of the suite's commands; stop on failure with its output."""
-    cmd = [str(BIN / args[0]), *args[1:]]
-    res = subprocess.run(cmd, capture_output=True, text=True)
-    if res.returncode:
-        sys.exit(f"failed ({res.returncode}): {' '.join(cmd)}\n{res.stdout[-2000:]}{res.stderr[-2000:]}")
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from flaps import flap_table, learned_flaps, sh  # noqa: E402
 
 
 def stage(name: str, t0: float) -> None:
@@ -100,39 +74,7 @@ def train_cranial_observer(demo: Path, work: Path, n_train: int, prefix: str, wo
 
 def evaluate(demo: Path, observer: Path, out: Path, specimens: list[str], workers: int) -> list[dict]:
     """Step 4: one learned flap behind the filter per skull; the summaries in specimen order."""
-    def one(spec: str) -> dict:
-        done = sorted(out.glob(f"{spec}_spiral_learned_r0_s0/summary.json"))
-        if not done:
-            sh("runtime", "run", "--specimen", spec, "--protocol", "spiral", "--trials", "1",
-               "--policy", str(demo / "models/policy"), "--observer", str(observer), "--out", str(out))
-            done = sorted(out.glob(f"{spec}_spiral_learned_r0_s0/summary.json"))
-        return json.loads(done[0].read_text())
-
-    with ThreadPoolExecutor(workers) as pool:
-        return list(pool.map(one, specimens))
-
-
-def table(rib: list[dict], cranial: list[dict]) -> list[str]:
-    lines = ["| measure (mean over skulls; range) | rib-trained observer | + cranial data | ratio | better on | Wilcoxon p |",
-             "|---|---|---|---|---|---|"]
-    for key, label, fmt, lower in ROWS:
-        a = np.array([s.get(key) if s.get(key) is not None else np.nan for s in rib], float)
-        b = np.array([s.get(key) if s.get(key) is not None else np.nan for s in cranial], float)
-
-        def cell(v):
-            return f"{fmt.format(np.nanmean(v))} ({fmt.format(np.nanmin(v))} to {fmt.format(np.nanmax(v))})"
-
-        ratio = f"{np.nanmean(b) / np.nanmean(a):.2f}x" if np.nanmean(a) else "-"
-        if lower is None:
-            wins = "-"
-        else:
-            better = (b < a) if lower else (b > a)
-            wins = f"{int(better.sum())}/{len(a)}"
-        keep = np.isfinite(a) & np.isfinite(b)
-        p = wilcoxon_p(b[keep], a[keep]) if keep.any() else None
-        lines.append(f"| {label} | {cell(a)} | {cell(b)} | {ratio} | {wins} | "
-                     f"{'-' if p is None else f'{p:.2g}'} |")
-    return lines
+    return learned_flaps(demo / "models/policy", observer, out, specimens, workers)
 
 
 def main() -> None:
@@ -166,7 +108,7 @@ def main() -> None:
           f"realistic twin, seed 0; completed {sum(s['completed'] for s in rib)}/{len(rib)} (rib observer), "
           f"{sum(s['completed'] for s in cranial)}/{len(cranial)} (cranial); dura breaches "
           f"{sum(bool(s['dura_breach']) for s in rib)} / {sum(bool(s['dura_breach']) for s in cranial)}\n")
-    print("\n".join(table(rib, cranial)))
+    print("\n".join(flap_table(rib, cranial, "rib-trained observer", "+ cranial data")))
 
 
 if __name__ == "__main__":

@@ -5,6 +5,9 @@ With ``--live``, the second run of each seed is not the PyTorch one but the lean
 (``acq.live``, what ``--live`` serves) and one client subscribed to every channel (``acq.live_probe``, in
 its own process, as Foxglove would be): the tick p99 with and without it (target: within 10 %).
 
+With ``--groove``, the second run of each seed is the lean one with the thermal bound's groove-heat
+term (``runtime run --groove-heat``) instead of the PyTorch one: its cost per tick, on the same twin.
+
 With ``--served``, also one wall-clock trial through the four real protocols (``ServedTwin``: nidaqmx
 gRPC, ADS, DDS, image sequence): how late the 100 Hz servo ticks start, and the decision compute there.
 
@@ -14,7 +17,7 @@ side: with the lean NumPy passes the runtime uses, and with the same networks th
 
 Usage: python bench/runtime.py --policy models/policy --observer models/observer [--specimen rib-02]
        [--protocol line|spiral]
-       [--trials 3] [--live] [--served]
+       [--trials 3] [--live | --groove] [--served]
 """
 
 from __future__ import annotations
@@ -33,10 +36,12 @@ _ROOT = str(Path(__file__).resolve().parents[1])
 sys.path[:] = [_ROOT] + [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
 
 from acq.live import LiveAddress, open_live  # noqa: E402
+from runtime.belief import DecisionLoop  # noqa: E402
 from runtime.config import TrialConfig  # noqa: E402
 from runtime.loop import ClosedLoop  # noqa: E402
 from runtime.trial import load_bundles, run_trial  # noqa: E402
 from training.dataset import pad_history  # noqa: E402
+from training.observer.groove_heat import GrooveHeatConfig  # noqa: E402
 
 
 def pytorch_per_tick(b) -> None:
@@ -63,12 +68,15 @@ def main() -> None:
     ap.add_argument("--live-clients", type=int, default=1, help="with --live: clients connected (0 or 1)")
     ap.add_argument("--client-nice", type=int, default=0,
                     help="with --live: the client process's nice value (a viewer beside the loop on a small machine)")
+    ap.add_argument("--groove", action="store_true", help="compare with the groove-heat term instead of PyTorch")
     a = ap.parse_args()
-    modes = ("lean", "live") if a.live else ("lean", "pytorch")
-    times = {m: {"decision": [], "servo": []} for m in modes}
+    if a.live and a.groove:
+        sys.exit("--live and --groove are two different comparisons: pick one")
+    modes = ("lean", "live") if a.live else ("lean", "groove") if a.groove else ("lean", "pytorch")
+    times = {m: {"decision": [], "servo": [], "feed": []} for m in modes}
     speed = {m: [0.0, 0.0] for m in modes}  # trial s, wall s
     cur = {"mode": "lean"}
-    orig_d, orig_s = ClosedLoop.decision_tick, ClosedLoop.servo_tick
+    orig_d, orig_s, orig_f = ClosedLoop.decision_tick, ClosedLoop.servo_tick, DecisionLoop.feed
 
     def dec(self, t):
         t0 = time.perf_counter()
@@ -81,15 +89,21 @@ def main() -> None:
         times[cur["mode"]]["servo"].append(time.perf_counter() - t0)
         return r
 
-    ClosedLoop.decision_tick, ClosedLoop.servo_tick = dec, srv
+    def feed(self, *args):  # the features and the thermal bound of one routed DAQ block, outside the ticks
+        t0 = time.perf_counter()
+        r = orig_f(self, *args)
+        times[cur["mode"]]["feed"].append(time.perf_counter() - t0)
+        return r
+
+    ClosedLoop.decision_tick, ClosedLoop.servo_tick, DecisionLoop.feed = dec, srv, feed
     histories = []
     with tempfile.TemporaryDirectory() as tmp:
         protocol = a.protocol or ("spiral" if a.specimen.startswith("skull") else "line")
         cfgs = {m: TrialConfig(policy=a.policy, observer=a.observer, out=Path(tmp) / m, specimen=a.specimen,
-                               protocol=protocol)
+                               protocol=protocol, groove_heat=GrooveHeatConfig(enabled=m == "groove"))
                 for m in modes}
         bundles = {m: load_bundles(cfgs[m]) for m in modes}
-        if not a.live:
+        if "pytorch" in modes:
             pytorch_per_tick(bundles["pytorch"])
         view, client = live_client(a.live_clients, a.client_nice) if a.live else (None, None)
         lean_obs = bundles["lean"].observer
@@ -116,10 +130,19 @@ def main() -> None:
             if client is not None:
                 client.terminate()
             view.close()
-    ClosedLoop.decision_tick, ClosedLoop.servo_tick = orig_d, orig_s
+    ClosedLoop.decision_tick, ClosedLoop.servo_tick, DecisionLoop.feed = orig_d, orig_s, orig_f
     targets = {"decision": 5.0, "servo": 0.5}
     pct = {m: {k: np.percentile(np.array(v) * 1e3, [50, 99]) for k, v in times[m].items()} for m in modes}
-    for k in ("decision", "servo"):
+    for k in ("decision", "servo", "feed"):
+        if a.groove:
+            lp, gp = pct["lean"][k], pct["groove"][k]
+            goal = f"; p99 / target {targets[k]:g} ms = {gp[1] / targets[k]:.2f}" if k in targets else ""
+            print(f"{k:9s} {'tick' if k in targets else 'call'}: without the groove term p50 {lp[0]:.3f} ms  p99 "
+                  f"{lp[1]:.3f} ms | with it p50 {gp[0]:.3f} ms  p99 {gp[1]:.3f} ms (n={len(times['groove'][k])}; "
+                  f"groove / plain p99 = {gp[1] / lp[1]:.3f}{goal})")
+            continue
+        if k not in targets:  # the features' call: reported with the groove comparison only
+            continue
         if a.live:
             lp, vp = pct["lean"][k], pct["live"][k]
             print(f"{k:9s} tick: without --live p50 {lp[0]:.3f} ms  p99 {lp[1]:.3f} ms | with --live and "

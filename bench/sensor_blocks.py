@@ -25,9 +25,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from acq.devices.twin import CLOSED_LOOP_SENSOR_BLOCK_S, TwinRig  # noqa: E402
 from acq.rig import TwinOptions  # noqa: E402
-from twin import TwinRig as TwinRigParams  # noqa: E402
 from runtime.config import TrialConfig  # noqa: E402
 from runtime.trial import load_bundles, run_trial  # noqa: E402
+from twin import TwinRig as TwinRigParams  # noqa: E402
 
 
 def one(cfg: TrialConfig, bundles, block_s: float) -> tuple[float, dict]:

@@ -15,6 +15,10 @@ import numpy as np
 
 from features import FeatureSpec, StreamingExtractor
 from schemas.rig import rig_limits_low_high
+from training.observer.groove_heat import GrooveHeatConfig
+
+#: F_rms [N] above which a window in the cut phase is in the bone (IR labels are taken, the groove heats)
+CUTTING_FORCE_N = 2.0
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -31,6 +35,7 @@ class Decision:
     valid: bool = True
     fault: str | None = None
     dT_bound: float | None = None  # the grey-box thermal bound [C] (None: the bundle has none)
+    dT_groove: float | None = None  # its groove-heat term [C] (None: the trial runs without it)
     dT_hi: float | None = None  # the observer's conformal upper bound [C] (None: the bundle has none)
     ood: float | None = None  # the observer input's OOD score (<= 1 inside the training support)
 
@@ -58,7 +63,8 @@ class DecisionLoop:
     """
 
     def __init__(self, spec: FeatureSpec, observer, policy, constant: bool = False,
-                 action_range=rig_limits_low_high(), constant_action=None, external: bool = False) -> None:
+                 action_range=rig_limits_low_high(), constant_action=None, external: bool = False,
+                 groove: GrooveHeatConfig | None = None) -> None:
         self.spec, self.observer, self.policy, self.constant = spec, observer, policy, constant
         self.external = external
         self.constant_action = tuple(float(x) for x in (constant_action or policy.constant_action))
@@ -75,7 +81,7 @@ class DecisionLoop:
         self._last: dict | None = None
         self.lo, self.hi = np.asarray(action_range[0], float), np.asarray(action_range[1], float)
         tb = getattr(observer, "thermal_bound", None)
-        self._bound = tb.filter() if tb is not None else None
+        self._bound = tb.filter(groove) if tb is not None else None
         self.dT_bound: float | None = None
 
     @property
@@ -88,16 +94,20 @@ class DecisionLoop:
         """Feature windows completed since the start of the trial."""
         return self._rows
 
-    def feed(self, force_n: np.ndarray, audio_pa: np.ndarray, n_rpm: float, v_f_mm_s: float) -> int:
+    def feed(self, force_n: np.ndarray, audio_pa: np.ndarray, n_rpm: float, v_f_mm_s: float,
+             p_bone_mm: np.ndarray | None = None, in_cut: bool = False) -> int:
         """Append DAQ samples (force (n, 6) [N, N m], audio (n,) [Pa]) at spindle speed ``n_rpm`` and
-        commanded feed ``v_f_mm_s``; returns the number of feature windows completed."""
+        commanded feed ``v_f_mm_s``; returns the number of feature windows completed. ``p_bone_mm`` (the
+        tool's measured position in the registered bone frame [mm]) and ``in_cut`` (the loop is in its cut
+        phase) feed the thermal bound's groove-heat term, when the trial has one."""
         out = self.extractor.push(force_n, audio_pa, n_rpm=n_rpm)
         m = len(out["f_rms"])
         if m == 0:
             return 0
         if self._bound is not None:
             for f in out["f_rms"]:
-                self.dT_bound = self._bound.update(float(f), n_rpm, v_f_mm_s)
+                self.dT_bound = self._bound.update(float(f), n_rpm, v_f_mm_s, p_bone_mm,
+                                                   in_cut and float(f) > CUTTING_FORCE_N)
         block = np.column_stack([out[c] for c in self.observer.input_columns])
         hist = self._hist
         for row in block[-self.h:]:
@@ -154,4 +164,5 @@ class DecisionLoop:
         """A valid decision with the observer's upper bound and OOD score and the thermal bound."""
         hi = self.observer.upper_latest(self.history(), dT_hat) if hasattr(self.observer, "upper_latest") else None
         return Decision(t_ns=t_ns, dT_hat=dT_hat, f_rms=f, s_ent=s, p=p, action=a, dT_bound=self.dT_bound,
-                        dT_hi=None if hi is None else hi[0], ood=None if hi is None else hi[1])
+                        dT_hi=None if hi is None else hi[0], ood=None if hi is None else hi[1],
+                        dT_groove=self._bound.groove_c if self._bound is not None and self._bound.has_groove else None)

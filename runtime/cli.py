@@ -23,8 +23,10 @@ from schemas.cli import (
     usage_errors,
 )
 from schemas.errors import DataError, UsageError
+from training.observer.groove_heat import COOL_TAU_S as GROOVE_COOL_TAU_S
+from training.observer.groove_heat import GrooveHeatConfig
 
-from .config import ServoConfig, TrialConfig
+from .config import TWIN_PROFILES, ServoConfig, TrialConfig
 from .safety_filter import FilterConfig
 
 
@@ -65,18 +67,24 @@ def main():
 @click.option("--max-duration", type=float, default=None, help="Time limit per trial [s].")
 @click.option("--realtime", is_flag=True, help="Run on the wall clock instead of the virtual clock.")
 @click.option("--overwrite", is_flag=True, help="Replace existing trial folders.")
-@click.option("--twin-profile", type=click.Choice(["realistic", "ideal"]), default="realistic", show_default=True,
-              help="The twin's nuisances: 'realistic' (burr wear, irrigation, drift, noise) or 'ideal'.")
+@click.option("--twin-profile", type=click.Choice(TWIN_PROFILES), default="realistic", show_default=True,
+              help="The twin's nuisances: 'realistic' (burr wear, irrigation, drift, noise), 'ideal', or 'realistic-lap-heat' (realistic, and the bone keeps an earlier pass's heat).")
 @click.option("--tool-wear", type=click.FloatRange(min=0), default=0.0, show_default=True,
               help="Twin: volume [mm^3] the burr removed before each trial (0: a new burr).")
 @click.option("--filter/--no-filter", "safety_filter", default=True, show_default=True,
               help="The safety filter between the learned policy and the robot (runtime.safety_filter).")
 @click.option("--specimen-file", type=click.Path(path_type=Path), default=None,
               help="Twin: a specimen file's constants (e.g. from acq twin-calibrate); it must name --specimen.")
+@click.option("--groove-heat/--no-groove-heat", default=True, show_default=True,
+              help="The thermal bound adds the heat earlier laps left where the tool cuts (a skull spiral's "
+                   "revisits; training.observer.groove_heat); --no-groove-heat: the bound of time alone.")
+@click.option("--groove-cool-tau", type=click.FloatRange(min=0, min_open=True), default=GROOVE_COOL_TAU_S,
+              show_default=True, help="With --groove-heat: the irrigated groove's cooling time [s], for a lab that "
+                                      "measured its own.")
 @live_options
 def run(rig, registration, specimen, policy_path, observer_path, trials, out, constant, constant_from, protocol, seed,
         servo_hz, decision_hz, max_duration, realtime, overwrite, twin_profile, tool_wear, safety_filter,
-        specimen_file, live, live_allow_remote):
+        specimen_file, groove_heat, groove_cool_tau, live, live_allow_remote):
     """Run closed-loop trials; each is a session folder with summary.json. Repeat k cuts transect k of the
     specimen (another line across the rib, another flap position on the skull).
 
@@ -99,7 +107,8 @@ def run(rig, registration, specimen, policy_path, observer_path, trials, out, co
                           servo=ServoConfig(rate_hz=servo_hz), max_duration_s=max_duration, realtime=realtime,
                           overwrite=overwrite, registration=registration, constant_from=constant_from,
                           twin_profile=twin_profile, tool_wear_mm3=tool_wear, specimen_file=specimen_file,
-                          filter=FilterConfig(enabled=safety_filter))
+                          filter=FilterConfig(enabled=safety_filter),
+                          groove_heat=GrooveHeatConfig(enabled=groove_heat, cool_tau_s=groove_cool_tau))
     for p, name in ((policy_path, "--policy"), (observer_path, "--observer")):
         if not Path(p).is_dir():
             raise UsageError(f"{name} {p} is not a bundle folder")
@@ -211,14 +220,21 @@ def compare(trials_dir, constant_dir, protocol, as_json, figures):
               help="Processes running specimens in parallel (the results do not depend on it).")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
               help="Every trial's seed and the bootstrap's.")
-@click.option("--twin-profile", type=click.Choice(["realistic", "ideal"]), default="realistic", show_default=True)
+@click.option("--twin-profile", type=click.Choice(TWIN_PROFILES), default="realistic", show_default=True)
 @click.option("--max-duration", type=float, default=None, help="Time limit per trial [s].")
 @click.option("--overwrite", is_flag=True, help="Run every trial again (finished trials are reused otherwise).")
+@click.option("--groove-heat/--no-groove-heat", default=True, show_default=True,
+              help="The thermal bound adds the heat earlier laps left where the tool cuts (a skull spiral's "
+                   "revisits; training.observer.groove_heat); --no-groove-heat: the bound of time alone.")
+@click.option("--groove-cool-tau", type=click.FloatRange(min=0, min_open=True), default=GROOVE_COOL_TAU_S,
+              show_default=True, help="With --groove-heat: the irrigated groove's cooling time [s], for a lab that "
+                                      "measured its own.")
 @executor_options
 @live_options
 @cache_option
 def eval_(specimens, population, kind, prefix, policy_path, observer_path, out, baseline, safety_filter, workers,
-          seed, twin_profile, max_duration, overwrite, executor, ray_address, retries, live, live_allow_remote, cache):
+          seed, twin_profile, max_duration, overwrite, groove_heat, groove_cool_tau, executor, ray_address, retries,
+          live, live_allow_remote, cache):
     """Evaluate the learned policy against constant baselines over specimens (the unit of replication).
 
     One trial per specimen and policy; paired statistics over specimens (bootstrap 95 % CI of the mean
@@ -248,7 +264,7 @@ def eval_(specimens, population, kind, prefix, policy_path, observer_path, out, 
             policy=policy_path, observer=observer_path, out=out, specimens=tuple(ids),
             kind=kind or ids[0].split("-", 1)[0], baselines=_baselines(baseline), safety_filter=safety_filter,
             workers=workers, seed=seed, twin_profile=twin_profile, max_duration_s=max_duration, overwrite=overwrite,
-            prefix=prefix)
+            prefix=prefix, groove_heat=groove_heat, groove_cool_tau_s=groove_cool_tau)
     ex = executor_config(executor, workers, ray_address, retries)
     address = parse_live(live, live_allow_remote) if live is not None else None
     from schemas.storage import display

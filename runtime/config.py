@@ -7,6 +7,7 @@ from pathlib import Path
 
 from acq.rig import TWIN_PROFILES
 from schemas.rig import DT_MAX_C, F_MAX_N  # the policy's safety thresholds (paper sec. V), one home
+from training.observer.groove_heat import GrooveHeatConfig
 
 from .ir_correction import IrCorrectionConfig
 from .safety_filter import FilterConfig
@@ -121,7 +122,9 @@ class TrialConfig:
     (:mod:`runtime.safety_filter`) between the learned policy and the devices; the constant baselines are
     sent unfiltered (they are the paper's fixed parameters), with the supervisor still over them.
     ``ir_correction``: the camera's sparse labels correct the observer's bias for the safety layers
-    (:mod:`runtime.ir_correction`; nothing happens on a rig without a camera)."""
+    (:mod:`runtime.ir_correction`; nothing happens on a rig without a camera). ``groove_heat``: the thermal
+    bound adds the heat earlier laps left where the tool cuts (:mod:`training.observer.groove_heat`;
+    ``--no-groove-heat`` turns it off)."""
 
     policy: Path | None  # None: no policy bundle (only the Gymnasium environments, where the agent acts)
     observer: Path
@@ -147,6 +150,7 @@ class TrialConfig:
     specimen_file: Path | None = None
     filter: FilterConfig = field(default_factory=FilterConfig)
     ir_correction: IrCorrectionConfig = field(default_factory=IrCorrectionConfig)
+    groove_heat: GrooveHeatConfig = field(default_factory=GrooveHeatConfig)
 
     def __post_init__(self):
         if self.twin_profile not in TWIN_PROFILES:

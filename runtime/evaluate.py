@@ -44,6 +44,7 @@ from schemas.cli import error_message
 from schemas.errors import DataError, SuiteError, UsageError, check_path_component
 from schemas.executor import ExecutorConfig, TaskCounts, executor_session, map_tasks
 from schemas.manifest import MANIFEST_NAME, write_json_atomic
+from training.observer.groove_heat import COOL_TAU_S, GrooveHeatConfig
 
 from .config import TWIN_PROFILES, TrialConfig
 from .safety_filter import FilterConfig
@@ -61,7 +62,8 @@ _KEPT = ("session", "policy", "specimen", "protocol", "seed", "completed", "end_
          "constant_source", "max_dT_bound", "transect", "twin_profile", "observer_mae_c",
          "observer_bias_c", "observer_r2", "observer_n", "supervisor_holds", "feed_holds", "filter_ticks",
          "filter_time_s", "filter_share", "filter_mean_dv_f_mm_s", "filter_mean_dn_rpm", "filter_holds",
-         "max_dT_hi", "dT_hi_coverage", "cue_coverage", "dT_hi_width_c", "ood_mean")
+         "max_dT_hi", "dT_hi_coverage", "cue_coverage", "dT_hi_width_c", "ood_mean", "bound_coverage",
+         "max_dT_groove")
 _PREFIX = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
 
 
@@ -108,6 +110,8 @@ class EvalConfig:
     n_boot: int = N_BOOT
     prefix: str | None = None
     safety_filter: bool = True
+    groove_heat: bool = True
+    groove_cool_tau_s: float = COOL_TAU_S
 
     def __post_init__(self):
         if self.kind not in PROTOCOLS:
@@ -158,6 +162,7 @@ class EvalConfig:
                            specimen=specimen, trials=1, constant=not _is_learned(policy), protocol=self.protocol,
                            seed=self.seed, max_duration_s=self.max_duration_s, overwrite=self.overwrite,
                            twin_profile=self.twin_profile, filter=FilterConfig(enabled=filtered),
+                           groove_heat=GrooveHeatConfig(enabled=self.groove_heat, cool_tau_s=self.groove_cool_tau_s),
                            constant_from=Path(self.out) / "learned" if policy == "paper" else None)
 
     def session_id(self, specimen: str, policy: str) -> str:
@@ -398,6 +403,7 @@ def check_out(cfg: EvalConfig) -> None:
         then = json.loads(p.read_text())["config"]
     except (json.JSONDecodeError, KeyError, TypeError):
         raise UsageError(f"{p} exists and is not an evaluation: use another --out, or --overwrite") from None
+    then.setdefault("groove_heat", False)  # evaluations from before the groove-heat term ran without it
     old = EvalConfig(**{**{k: v for k, v in then.items() if k != "protocol"},
                         "specimens": tuple(then["specimens"]), "baselines": tuple(then["baselines"])})
     diff = [k for k, v in cfg.identity().items() if old.identity().get(k) != v]

@@ -33,7 +33,7 @@ import numpy as np
 
 from acq.session import Delivered, SessionRun
 
-from .belief import Decision, DecisionLoop
+from .belief import CUTTING_FORCE_N, Decision, DecisionLoop
 from .config import TrialConfig
 from .ir_correction import IrFeedback
 from .kinematics import IiwaKinematics, quat_to_rot
@@ -54,7 +54,6 @@ class Phase(str, Enum):
 
 
 MOVING = (Phase.APPROACH, Phase.CUT)
-CUTTING_FORCE_N = 2.0  # F_rms above this in the cut phase: the tool is in the bone (IR labels are taken)
 
 
 @contextmanager
@@ -280,7 +279,8 @@ class ClosedLoop:
             if tare.offsets is not None:  # the session's tare (acq.tare), as the derived force table has it
                 force -= tare.offsets
             n_rpm = sensed.n_meas_rpm if sensed.n_meas_rpm > 0 else self.cmd.n
-            if self.decision.feed(force, phys[:, lay.audio_idx], n_rpm, self.cmd.v_f):
+            p_bone = None if sensed.p_meas_m is None else self._bone(sensed.p_meas_m * 1e3)
+            if self.decision.feed(force, phys[:, lay.audio_idx], n_rpm, self.cmd.v_f, p_bone, self.phase is Phase.CUT):
                 sensed.f_rms_n = self.decision.latest_f_rms
                 self.rec.window_f_rms.append(sensed.f_rms_n)
                 self._force_reflex(t_first, sensed.f_rms_n)
@@ -436,7 +436,8 @@ class ClosedLoop:
             return None
         self.session.event(t_ns, "belief", {"dT_hat": d.dT_hat, "f_rms": d.f_rms, "s_ent": d.s_ent,
                                             "p": list(d.p), "dT_bound": d.dT_bound, "dT_hi": d.dT_hi,
-                                            "ood": d.ood, "ir_bias": bias, "dT_safe": self.sensed.dT_hi_c})
+                                            "ood": d.ood, "ir_bias": bias, "dT_safe": self.sensed.dT_hi_c,
+                                            "dT_groove": d.dT_groove})
         return d
 
     def _apply(self, t_ns: int, d: Decision) -> tuple[float, float, float]:

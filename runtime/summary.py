@@ -52,7 +52,7 @@ def trial_metrics(decisions: list[Decision], window_f_rms: np.ndarray, hop_s: fl
     Returns
     -------
     dict with ``max_force``, ``max_dT``, ``max_dT_hat``, ``max_dT_bound`` (the thermal bound's
-    largest value, None without one), ``max_dT_hi`` (the observer's upper bound's, None without one), ``time_over_force_s``, ``time_over_dT_s``,
+    largest value, None without one), ``max_dT_groove`` (its groove-heat term's, None without one), ``max_dT_hi`` (the observer's upper bound's, None without one), ``time_over_force_s``, ``time_over_dT_s``,
     ``return`` (sum of eq. 9 rewards over the valid decision ticks), ``penalty_activations``.
     """
     from training.policy.reward import reward, safety_penalty
@@ -72,6 +72,8 @@ def trial_metrics(decisions: list[Decision], window_f_rms: np.ndarray, hop_s: fl
     out["max_dT_hat"] = float(max(d.dT_hat for d in valid)) if valid else None
     bounds = [d.dT_bound for d in decisions if d.dT_bound is not None and np.isfinite(d.dT_bound)]
     out["max_dT_bound"] = float(max(bounds)) if bounds else None
+    grooves = [d.dT_groove for d in decisions if d.dT_groove is not None and np.isfinite(d.dT_groove)]
+    out["max_dT_groove"] = float(max(grooves)) if grooves else None
     his = [d.dT_hi for d in valid if d.dT_hi is not None and np.isfinite(d.dT_hi)]
     out["max_dT_hi"] = float(max(his)) if his else None
     if valid:
@@ -128,18 +130,22 @@ def observer_error(decisions: list[Decision], truth_t_ns: np.ndarray, truth_dT: 
 
 
 def _bound_coverage(decisions: list[Decision], true: np.ndarray) -> dict:
-    """Over the same decisions: how often the truth was at or below dT_hi and below the supervisor's cue
-    max(dT_hi, thermal bound), dT_hi's mean width over dT_hat [C] and the mean OOD score."""
+    """Over the same decisions: how often the truth was at or below dT_hi, the thermal bound and the
+    supervisor's cue max(dT_hi, thermal bound), dT_hi's mean width over dT_hat [C] and the mean OOD score."""
     hi = np.array([np.nan if d.dT_hi is None else d.dT_hi for d in decisions], dtype=float)
-    if not len(hi) or not np.isfinite(hi).any():
-        return {"dT_hi_coverage": None, "cue_coverage": None, "dT_hi_width_c": None, "ood_mean": None}
     bound = np.array([np.nan if d.dT_bound is None else d.dT_bound for d in decisions], dtype=float)
+    has_bound = np.isfinite(bound)
+    bound_cov = float(np.mean(true[has_bound] <= bound[has_bound])) if has_bound.any() else None
+    if not len(hi) or not np.isfinite(hi).any():
+        return {"dT_hi_coverage": None, "cue_coverage": None, "dT_hi_width_c": None, "ood_mean": None,
+                "bound_coverage": bound_cov}
     cue = np.fmax(hi, bound)
     ok = np.isfinite(hi)
     width = hi[ok] - np.array([d.dT_hat for d in decisions])[ok]
     ood = np.array([np.nan if d.ood is None else d.ood for d in decisions], dtype=float)
     return {"dT_hi_coverage": float(np.mean(true[ok] <= hi[ok])), "cue_coverage": float(np.mean(true[ok] <= cue[ok])),
-            "dT_hi_width_c": float(width.mean()), "ood_mean": float(np.nanmean(ood)) if np.isfinite(ood).any() else None}
+            "dT_hi_width_c": float(width.mean()), "ood_mean": float(np.nanmean(ood)) if np.isfinite(ood).any() else None,
+            "bound_coverage": bound_cov}
 
 
 def ood_scores(folder: Path, min_force_n: float = 2.0) -> np.ndarray:

@@ -193,7 +193,7 @@ def prepare_trial(cfg: TrialConfig, bundles: Bundles, repeat: int, constant: boo
                                 "(robot.rate_hz)")
     clock = WallClock() if cfg.realtime or rig.needs_wall_clock else VirtualClock()
     decision = DecisionLoop(bundles.spec, bundles.observer, bundles.policy, constant=constant,
-                            constant_action=constant_action if constant else None)
+                            constant_action=constant_action if constant else None, groove=cfg.groove_heat)
     if wrap is not None:
         wrap(rig, decision)
     init = tuple(cfg.initial_action or (decision.constant_action if constant else bundles.policy.constant_action))

@@ -22,6 +22,7 @@ from . import cutting, response, rng, sensors, thermal
 from .geometry import blended_hardness, make_geometry
 from .ir import EXPOSE_MM, HOLD_MM, IrRenderer
 from .kinematics import JOINT_LIMITS_RAD, JOINT_VEL_LIMITS_RAD_S, Q_SEED, R_TOOL_DOWN, fk, ik_dls, rot_to_quat
+from .lap_heat import GrooveHeat
 from .nuisance import LabNuisances
 from .profile import TwinProfile
 from .response import PlantConstants
@@ -209,6 +210,7 @@ class TwinPlant:
         self._n_cut = rng.SegmentNoise(self.seed, rng.AUDIO_CUT, self.spt)
         self._n_tick = rng.SegmentNoise(self.seed, rng.TICK, 24)
         self.thermal = thermal.ThermalLag(self.dt, constants.thermal)
+        self.groove = GrooveHeat(self.dt, r.cutter_radius_mm, irrigated=r.irrigation) if profile.lap_heat else None
         self.drift = sensors.DynamometerDrift(self.seed, self.dt)
         self.sound = SoundSynth(r.daq_fs_hz)
         self.surface = self.geo.surface0_mm.copy()
@@ -390,6 +392,8 @@ class TwinPlant:
         dt_rise = self.thermal.step(thermal.steady_rise_k(f["power"], speed, layer,
                                                           irr if prof.irrigation_variation else self.irr,
                                                           self.constants.thermal.gain_k_per_w), speed)
+        if self.groove is not None:  # heat earlier passes left where the tip is now
+            dt_rise = dt_rise + self.groove.step(k0, tip_mm, self.thermal.last_slow, cut)
         if prof.spindle_droop:  # the spindle reports the speed it turns at
             n_meas = n_act + N_NOISE_RPM * tick_noise[:, 1]
         else:

@@ -18,6 +18,10 @@ existed, bit for bit. ``TwinProfile.realistic()`` (the suite's default) switches
 - ``emissivity_uncertainty``: the true emissivity of the wet bone differs per session from the value
   the lab enters; the camera renders with the true one.
 
+One more switch is physics rather than a nuisance, and stays off in ``realistic``: ``lap_heat``, the heat
+an earlier pass leaves in the bone where the tool comes back (``twin.lap_heat``; a skull spiral's next
+lap). Its size is an assumption, so ``realistic-lap-heat`` (``realistic`` plus it) is a profile of its own.
+
 ``docs/twin.md`` ("Profiles: ideal and realistic") gives the source or reasoning for every number.
 """
 
@@ -27,11 +31,13 @@ import math
 from dataclasses import asdict, dataclass, fields, replace
 
 #: names :meth:`TwinProfile.from_name` accepts
-PROFILES = ("realistic", "ideal")
+PROFILES = ("realistic", "ideal", "realistic-lap-heat")
 
-#: the nuisance switches, one boolean field each
-SWITCHES = ("burr_wear", "irrigation_variation", "force_drift", "acoustic_background", "spindle_droop",
+#: the nuisance switches of ``realistic``, one boolean field each
+NUISANCES = ("burr_wear", "irrigation_variation", "force_drift", "acoustic_background", "spindle_droop",
              "emissivity_uncertainty")
+#: every switch: the nuisances and the groove's residual heat
+SWITCHES = NUISANCES + ("lap_heat",)
 
 
 @dataclass(frozen=True)
@@ -85,6 +91,8 @@ class TwinProfile:
         The true emissivity of the bone is drawn per session.
     emissivity_range : tuple of float
         Range (low, high) of that uniform draw.
+    lap_heat : bool
+        The bone keeps the heat of earlier passes where the tool comes back (``twin.lap_heat``).
     """
 
     name: str
@@ -112,6 +120,7 @@ class TwinProfile:
     droop_rpm_per_n_cm: float = 200.0
     emissivity_uncertainty: bool = False
     emissivity_range: tuple[float, float] = (0.90, 0.98)
+    lap_heat: bool = False
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
@@ -139,8 +148,13 @@ class TwinProfile:
 
     @classmethod
     def realistic(cls) -> TwinProfile:
-        """Every nuisance on, at the documented sizes (the suite's default)."""
-        return cls("realistic", **{s: True for s in SWITCHES})
+        """Every nuisance on, at the documented sizes (the suite's default); the groove heat off."""
+        return cls("realistic", **{s: True for s in NUISANCES})
+
+    @classmethod
+    def realistic_lap_heat(cls) -> TwinProfile:
+        """``realistic`` plus the groove's residual heat (``twin.lap_heat``)."""
+        return replace(cls.realistic(), name="realistic-lap-heat", lap_heat=True)
 
     @classmethod
     def ideal(cls) -> TwinProfile:
@@ -154,6 +168,8 @@ class TwinProfile:
             return cls.realistic()
         if name == "ideal":
             return cls.ideal()
+        if name == "realistic-lap-heat":
+            return cls.realistic_lap_heat()
         raise ValueError(f"unknown twin profile {name!r}; allowed: {', '.join(PROFILES)}")
 
     def with_only(self, *switches: str) -> TwinProfile:
@@ -166,7 +182,7 @@ class TwinProfile:
 
     @property
     def any_on(self) -> bool:
-        """Whether any nuisance is switched on."""
+        """Whether any switch (a nuisance or the groove heat) is on."""
         return any(getattr(self, s) for s in SWITCHES)
 
     def to_dict(self) -> dict:

@@ -158,6 +158,8 @@ class ThermalLag:
         self._a_slow = np.exp(-dt_s / params.tau_slow_s)
         self._y_fast = 0.0
         self._zi = np.zeros(1)
+        #: the slow (bulk) part of the last ``step``'s output, (1 - w_fast) * lag(dT_ss, tau_slow) (m,) [K]
+        self.last_slow = np.zeros(0)
 
     def step(self, dt_ss_k: np.ndarray, v_f_mm_s: np.ndarray | float = V_REF_MM_S) -> np.ndarray:
         """Advance over the per-tick steady rises ``dt_ss_k`` (m,) [K] at feeds ``v_f_mm_s`` (m,) or scalar
@@ -165,6 +167,7 @@ class ThermalLag:
         u = np.asarray(dt_ss_k, dtype=float)
         out = np.zeros_like(u)
         if u.size == 0:
+            self.last_slow = out
             return out
         tau = np.clip(self._l_fast / np.maximum(np.broadcast_to(np.asarray(v_f_mm_s, dtype=float), u.shape),
                                              V_MIN_MM_S), *TAU_FAST_RANGE_S)
@@ -175,4 +178,5 @@ class ThermalLag:
             fast[i] = y
         self._y_fast = y
         slow, self._zi = lag1(u, self._a_slow, 1.0 - self._a_slow, self._zi)
-        return self._w_fast * fast + (1.0 - self._w_fast) * slow
+        self.last_slow = (1.0 - self._w_fast) * slow
+        return self._w_fast * fast + self.last_slow

@@ -82,7 +82,7 @@ class Episode:
         self.cfg, self.bundles = cfg, bundles
         rig = closed_loop_rig(cfg, seed, transect)
         reg = registration_for(cfg, rig)
-        decision = DecisionLoop(bundles.spec, bundles.observer, bundles.policy, external=True)
+        decision = DecisionLoop(bundles.spec, bundles.observer, bundles.policy, external=True, groove=cfg.groove_heat)
         init = tuple(cfg.initial_action or bundles.policy.constant_action)
         ts = TrialSetup(seed, transect, SOURCE, rig, reg, VirtualClock(), decision, init,
                         cfg.max_duration_s or default_duration_s(reg, init[0]), name)

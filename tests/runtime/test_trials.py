@@ -401,3 +401,33 @@ def test_after_an_intervention_the_feed_comes_back_at_the_filters_rise_rate(bund
     step = 2.0 / 10.0  # 2 mm/s per s at the 10 Hz decision rate
     assert max(jumps(2.0)) <= step + 1e-9
     assert max(jumps(None)) > 3 * step
+
+
+def test_the_groove_heat_term_lifts_the_bound_by_what_earlier_laps_left(bundles_dir, bundles, tmp_path):
+    """A skull spiral on the twin whose bone keeps the heat of earlier laps, cut by the constant policy
+    with the temperature limits out of reach, once with the bound's groove-heat term and once without:
+    the cut is the same, and the bounds differ by the term at every decision, which grows past the
+    first lap (training.observer.groove_heat)."""
+    from dataclasses import replace
+
+    from runtime.config import SafetyConfig
+    from training.observer.groove_heat import GrooveHeatConfig
+
+    runs = {}
+    for on in (False, True):
+        cfg = replace(cfg_for(bundles_dir, tmp_path / str(on), max_duration_s=70.0,
+                              safety=replace(SafetyConfig(), dT_max_c=60.0, dT_margin_c=30.0),
+                              groove_heat=GrooveHeatConfig(enabled=on)),
+                      specimen="skull-a", protocol="spiral", twin_profile="realistic-lap-heat")
+        s = run_trial(cfg, bundles, 0, constant=True)
+        ev = pl.read_parquet(Path(cfg.out) / s["session"] / "events.parquet")
+        runs[on] = s, [json.loads(d) for d in ev.filter(pl.col("kind") == "belief")["detail"]]
+    (off, b_off), (on, b_on) = runs[False], runs[True]
+    assert off["max_dT"] == on["max_dT"] and off["duration_s"] == on["duration_s"]  # the same cut
+    assert off["max_dT_groove"] is None and all(b["dT_groove"] is None for b in b_off)
+    assert len(b_on) == len(b_off)
+    diff = np.array([a["dT_bound"] - b["dT_bound"] for a, b in zip(b_on, b_off)])
+    groove = np.array([a["dT_groove"] for a in b_on])
+    assert np.allclose(diff, groove, atol=1e-9) and groove.min() >= 0.0
+    assert on["max_dT_groove"] > 0.3 and groove[: len(groove) // 4].max() < 0.05  # none before the lap closes
+    assert on["bound_coverage"] >= off["bound_coverage"]

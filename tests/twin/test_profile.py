@@ -88,10 +88,11 @@ def test_every_switch_gates_its_nuisance():
 def test_profile_constructors_names_and_manifest_dict():
     switches = ("burr_wear", "irrigation_variation", "force_drift", "acoustic_background", "spindle_droop",
                 "emissivity_uncertainty")
-    assert PROFILES == ("realistic", "ideal")
+    assert PROFILES == ("realistic", "ideal", "realistic-lap-heat")
     assert all(getattr(REAL, s) for s in switches) and not any(getattr(IDEAL, s) for s in switches)
+    assert not REAL.lap_heat and not IDEAL.lap_heat  # physics of its own profile (tests/twin/test_lap_heat.py)
     assert TwinProfile.from_name("realistic") == REAL and TwinProfile.from_name("ideal") == IDEAL
-    with pytest.raises(ValueError, match="realistic, ideal") as e:
+    with pytest.raises(ValueError, match="realistic, ideal, realistic-lap-heat") as e:
         TwinProfile.from_name("lab")
     assert "'lab'" in str(e.value)
     d = json.loads(json.dumps(REAL.to_dict()))

@@ -32,6 +32,8 @@ import numpy as np
 from scipy.optimize import nnls
 from scipy.signal import lfilter
 
+from training.observer.groove_heat import GrooveHeatConfig
+
 V_REF_MM_S = 3.0
 V_MIN_MM_S = 0.3
 FEED_EXPONENT = 0.3
@@ -77,9 +79,10 @@ class ThermalBound:
         x = lagged(heat_input(f_rms_n, n_rpm, v_f_mm_s), self.taus_s, self.hop_s)
         return x @ np.asarray(self.coefs) + self.margin_c
 
-    def filter(self) -> "ThermalBoundFilter":
-        """A streaming evaluator with its own state (one per trial)."""
-        return ThermalBoundFilter(self)
+    def filter(self, groove: GrooveHeatConfig | None = None) -> "ThermalBoundFilter":
+        """A streaming evaluator with its own state (one per trial); ``groove`` adds the heat earlier laps
+        left where the tool is (:mod:`training.observer.groove_heat`)."""
+        return ThermalBoundFilter(self, groove)
 
     def to_dict(self) -> dict:
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(self).items()}
@@ -93,18 +96,34 @@ class ThermalBound:
 
 
 class ThermalBoundFilter:
-    """``update(f_rms, n, v_f)`` once per feature window -> the bound [C]; equals ``predict``."""
+    """``update(f_rms, n, v_f)`` once per feature window -> the bound [C]; equals ``predict``.
 
-    def __init__(self, bound: ThermalBound):
+    With a ``groove`` config, ``update`` also takes the tool's bone-frame position and whether it cuts,
+    and the bound adds the groove-heat term (``groove_c``) fed by the slow lag's part of the bound."""
+
+    def __init__(self, bound: ThermalBound, groove: GrooveHeatConfig | None = None):
         self.bound = bound
         self._a = np.exp(-bound.hop_s / np.asarray(bound.taus_s))
         self._c = np.asarray(bound.coefs)
         self._y = np.zeros(len(bound.taus_s))
+        self._slow = int(np.argmax(bound.taus_s))
+        self._groove = groove.state() if groove is not None and groove.enabled else None
+        self._windows = 0
+        self.groove_c = 0.0
 
-    def update(self, f_rms_n: float, n_rpm: float, v_f_mm_s: float) -> float:
+    @property
+    def has_groove(self) -> bool:
+        """Whether the bound carries the groove-heat term."""
+        return self._groove is not None
+
+    def update(self, f_rms_n: float, n_rpm: float, v_f_mm_s: float, p_bone_mm=None, cutting: bool = False) -> float:
         u = float(heat_input(f_rms_n, n_rpm, v_f_mm_s))
         self._y = self._a * self._y + (1.0 - self._a) * u
-        return float(self._y @ self._c + self.bound.margin_c)
+        if self._groove is not None and p_bone_mm is not None:
+            slow = float(self._y[self._slow] * self._c[self._slow])
+            self.groove_c = self._groove.update(p_bone_mm, slow, cutting, self._windows * self.bound.hop_s)
+        self._windows += 1
+        return float(self._y @ self._c + self.bound.margin_c + self.groove_c)
 
     def predict_change(self, f_rms_n, n_rpm, v_f_mm_s, horizon_s: float) -> np.ndarray:
         """How much the bound [C] would change if the cut went on for ``horizon_s`` at each candidate's
