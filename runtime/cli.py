@@ -30,6 +30,17 @@ from .config import TWIN_PROFILES, ServoConfig, TrialConfig
 from .safety_filter import FilterConfig
 
 
+def groove_options(f):
+    """``--groove-heat/--no-groove-heat`` and ``--groove-cool-tau`` (``runtime run`` and ``runtime eval``)."""
+    f = click.option("--groove-cool-tau", type=click.FloatRange(min=0, min_open=True), default=GROOVE_COOL_TAU_S,
+                     show_default=True, help="With --groove-heat: the irrigated groove's cooling time [s], for a "
+                                             "lab that measured its own.")(f)
+    return click.option("--groove-heat/--no-groove-heat", default=True, show_default=True,
+                        help="The thermal bound adds the heat earlier laps left where the tool cuts (a skull "
+                             "spiral's revisits; training.observer.groove_heat); --no-groove-heat: the bound of "
+                             "time alone.")(f)
+
+
 @suite_group()
 def main():
     """Closed-loop trials on a rig (paper sec. IV-C, Algorithm 2) and their paired comparison.
@@ -75,12 +86,7 @@ def main():
               help="The safety filter between the learned policy and the robot (runtime.safety_filter).")
 @click.option("--specimen-file", type=click.Path(path_type=Path), default=None,
               help="Twin: a specimen file's constants (e.g. from acq twin-calibrate); it must name --specimen.")
-@click.option("--groove-heat/--no-groove-heat", default=True, show_default=True,
-              help="The thermal bound adds the heat earlier laps left where the tool cuts (a skull spiral's "
-                   "revisits; training.observer.groove_heat); --no-groove-heat: the bound of time alone.")
-@click.option("--groove-cool-tau", type=click.FloatRange(min=0, min_open=True), default=GROOVE_COOL_TAU_S,
-              show_default=True, help="With --groove-heat: the irrigated groove's cooling time [s], for a lab that "
-                                      "measured its own.")
+@groove_options
 @live_options
 def run(rig, registration, specimen, policy_path, observer_path, trials, out, constant, constant_from, protocol, seed,
         servo_hz, decision_hz, max_duration, realtime, overwrite, twin_profile, tool_wear, safety_filter,
@@ -223,12 +229,7 @@ def compare(trials_dir, constant_dir, protocol, as_json, figures):
 @click.option("--twin-profile", type=click.Choice(TWIN_PROFILES), default="realistic", show_default=True)
 @click.option("--max-duration", type=float, default=None, help="Time limit per trial [s].")
 @click.option("--overwrite", is_flag=True, help="Run every trial again (finished trials are reused otherwise).")
-@click.option("--groove-heat/--no-groove-heat", default=True, show_default=True,
-              help="The thermal bound adds the heat earlier laps left where the tool cuts (a skull spiral's "
-                   "revisits; training.observer.groove_heat); --no-groove-heat: the bound of time alone.")
-@click.option("--groove-cool-tau", type=click.FloatRange(min=0, min_open=True), default=GROOVE_COOL_TAU_S,
-              show_default=True, help="With --groove-heat: the irrigated groove's cooling time [s], for a lab that "
-                                      "measured its own.")
+@groove_options
 @executor_options
 @live_options
 @cache_option
@@ -283,6 +284,7 @@ def eval_(specimens, population, kind, prefix, policy_path, observer_path, out, 
     click.echo(f"evaluation of {result['n']} specimens in {display(out)} (eval.json, eval.md, figures/)")
     if failed:
         raise click.exceptions.Exit(1)
+
 
 
 @contextmanager

@@ -91,6 +91,19 @@ def test_a_rerun_reuses_trials_and_workers_do_not_change_the_numbers(evaluated, 
     assert _numbers(json.loads((par / "eval.json").read_text()), par) == _numbers(first, out)
 
 
+def test_an_evaluation_from_before_the_groove_term_is_not_resumed_as_one_with_it(evaluated, bundles_dir, tmp_path):
+    out, _ = evaluated
+    old = json.loads((out / "eval.json").read_text())
+    assert old["config"]["groove_heat"] is True  # the default
+    del old["config"]["groove_heat"], old["config"]["groove_cool_tau_s"]  # as written before the term existed
+    (tmp_path / "old").mkdir()
+    (tmp_path / "old" / "eval.json").write_text(json.dumps(old))
+    r = _eval(bundles_dir, tmp_path / "old")
+    assert r.exit_code == 2 and "another groove_heat" in r.output, r.output
+    r = _eval(bundles_dir, tmp_path / "old", "--no-groove-heat", "--max-duration", "0.5")  # only the time differs
+    assert r.exit_code == 2 and "another max_duration_s:" in r.output and "groove" not in r.output, r.output
+
+
 def test_an_unfinished_trial_folder_is_not_replaced_silently(bundles_dir, tmp_path):
     (tmp_path / "learned" / "rib-T001_line_learned_r0_s0").mkdir(parents=True)  # the last specimen's
     r = _eval(bundles_dir, tmp_path)
