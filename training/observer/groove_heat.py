@@ -66,15 +66,15 @@ class GrooveHeatConfig:
 class GrooveHeatState:
     """``update(p_bone_mm, slow_c, cutting, t_s)`` once per feature window -> the term [C] at ``p``.
 
-    Sources are kept in time order, and their travel only grows, so the ones that count (older than the
-    forget time, farther back than the near travel) are one contiguous slice of a preallocated array."""
+    Sources are kept in time order, and their travel only grows, so the ones that count (younger than the
+    forget time, farther back than the near travel) are one contiguous slice of preallocated columns."""
 
     def __init__(self, cfg: GrooveHeatConfig) -> None:
         self.cfg = cfg
         self._area = math.pi * cfg.cutter_radius_mm ** 2
         self._forget_s = 9.0 * cfg.cool_tau_s  # older sources hold less than 1e-4 of what they had
-        self._src = np.zeros((1024, 6))  # x, y, z [mm], t [s], q [C mm^3], travel at deposit [mm]
-        self._lo = self._n = 0  # live sources: rows lo .. n - 1
+        self._src = np.zeros((6, 1024))  # rows x, y, z [mm], t [s], q [C mm^3], travel at deposit [mm]
+        self._lo = self._n = 0  # live sources: columns lo .. n - 1
         self._prev: np.ndarray | None = None
         self._travel = 0.0
         self.value_c = 0.0
@@ -89,27 +89,28 @@ class GrooveHeatState:
         q = self._area * max(slow_c, 0.0) * ds
         if q > 0.0:
             self._append(p, t_s, q)
-        live = self._src[self._lo:self._n]
-        self._lo += int(np.searchsorted(live[:, 3], t_s - self._forget_s, side="right"))
-        live = self._src[self._lo:self._n]
-        far = live[: int(np.searchsorted(live[:, 5], self._travel - self.cfg.near_travel_mm, side="left"))]
-        if len(far) == 0:
+        src = self._src
+        self._lo += int(np.searchsorted(src[3, self._lo:self._n], t_s - self._forget_s, side="right"))
+        lo = self._lo
+        hi = lo + int(np.searchsorted(src[5, lo:self._n], self._travel - self.cfg.near_travel_mm, side="left"))
+        if hi == lo:
             self.value_c = 0.0
             return 0.0
-        tau = t_s - far[:, 3]
+        tau = t_s - src[3, lo:hi]
         four_at = 4.0 * self.cfg.alpha_mm2_s * tau
-        r2 = ((far[:, :3] - p[None, :]) ** 2).sum(axis=1)
+        dx, dy, dz = src[0, lo:hi] - p[0], src[1, lo:hi] - p[1], src[2, lo:hi] - p[2]
+        r2 = dx * dx + dy * dy + dz * dz
         g = 2.0 * np.exp(-r2 / four_at - tau / self.cfg.cool_tau_s) / (math.pi * four_at) ** 1.5
-        self.value_c = float(far[:, 4] @ g)
+        self.value_c = float(src[4, lo:hi] @ g)
         return self.value_c
 
     def _append(self, p: np.ndarray, t_s: float, q: float) -> None:
-        if self._n == len(self._src):
-            live = self._src[self._lo:self._n].copy()
-            self._src = np.zeros((max(1024, 2 * len(live)), 6))
-            self._src[:len(live)] = live
-            self._lo, self._n = 0, len(live)
-        self._src[self._n] = (p[0], p[1], p[2], t_s, q, self._travel)
+        if self._n == self._src.shape[1]:
+            live = self._src[:, self._lo:self._n].copy()
+            self._src = np.zeros((6, max(1024, 2 * live.shape[1])))
+            self._src[:, :live.shape[1]] = live
+            self._lo, self._n = 0, live.shape[1]
+        self._src[:, self._n] = (p[0], p[1], p[2], t_s, q, self._travel)
         self._n += 1
 
 
