@@ -98,13 +98,15 @@ class IiwaKinematics:
     def within_limits(self, q: np.ndarray, q_prev: np.ndarray, dt_s: float) -> str | None:
         """``None`` if ``q`` is inside the position limits and reachable from ``q_prev`` in ``dt_s`` within
         the velocity limits; otherwise the reason (names the joint)."""
-        bad = np.flatnonzero((q < self.q_lower) | (q > self.q_upper))
-        if bad.size:
-            return f"joint a{bad[0] + 1} position {q[bad[0]]:.3f} rad outside its limits"
+        out = (q < self.q_lower) | (q > self.q_upper)
+        if out.any():
+            i = int(np.flatnonzero(out)[0])
+            return f"joint a{i + 1} position {q[i]:.3f} rad outside its limits"
         vel = np.abs(q - q_prev) / max(dt_s, 1e-9)
-        bad = np.flatnonzero(vel > self.v_max)
-        if bad.size:
-            return f"joint a{bad[0] + 1} velocity {vel[bad[0]]:.3f} rad/s above its limit {self.v_max[bad[0]]:.3f}"
+        fast = vel > self.v_max
+        if fast.any():
+            i = int(np.flatnonzero(fast)[0])
+            return f"joint a{i + 1} velocity {vel[i]:.3f} rad/s above its limit {self.v_max[i]:.3f}"
         return None
 
 

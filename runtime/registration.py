@@ -27,6 +27,7 @@ from __future__ import annotations
 import math
 import os
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -81,12 +82,23 @@ class SpecimenRegistration:
 
     def inner_z(self, phi: float) -> float:
         """z_inner [mm] at one phase ``phi`` [rad]: :meth:`contours`' last row alone (the per-tick dura
-        check needs nothing else)."""
+        check needs nothing else), equal bit for bit, with the periodic table built once."""
+        xp, fp = self._inner_table
+        ph0 = self.contour_samples[0][0]
+        x = np.asarray((float(phi) - ph0) % (2 * np.pi) + ph0, dtype=np.float64) % (2 * np.pi)
+        return float(np.interp(x, xp, fp))
+
+    @cached_property
+    def _inner_table(self) -> tuple[np.ndarray, np.ndarray]:
+        """The wrapped, sorted phase table of z_inner that ``np.interp(..., period=2 pi)`` builds per call."""
         if self.contour_samples is None:
             raise ValueError(f"{self.specimen}: a {self.kind} registration has no contours")
-        ph = self.contour_samples[0]
-        x = (float(phi) - ph[0]) % (2 * np.pi) + ph[0]
-        return float(np.interp(x, ph, self.contour_samples[4], period=2 * np.pi))
+        period = 2 * np.pi
+        xp = np.asarray(self.contour_samples[0], dtype=np.float64) % period
+        order = np.argsort(xp)
+        xp, fp = xp[order], np.asarray(self.contour_samples[4], dtype=np.float64)[order]
+        return (np.concatenate((xp[-1:] - period, xp, xp[0:1] + period)),
+                np.concatenate((fp[-1:], fp, fp[0:1])))
 
     def max_clearance_mm(self) -> float:
         """Largest axial clearance z_outer - z_inner over the turn [mm] (skull)."""

@@ -15,7 +15,7 @@ trial ends. Every intervention is recorded as an event ``(t_ns, detail)`` with `
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 from .config import SafetyConfig
 
@@ -113,7 +113,7 @@ class SafetySupervisor:
         if tripped is not None:
             return tripped
         temp, source = self.temperature(s)
-        hard, hard_source = self.temperature(replace(s, dT_hi_c=None))  # estimates, not the upper bound
+        hard, hard_source = self.temperature(s, with_upper=False)  # estimates, not the upper bound
         if hard is not None and hard > c.dT_limit_c:
             return self.trip(s.t_ns, "temperature", f"{hard_source} {hard:.1f} C above the hard limit "
                              f"{c.dT_limit_c:.1f} C", value=hard, source=hard_source)
@@ -157,10 +157,11 @@ class SafetySupervisor:
         return None
 
     @staticmethod
-    def temperature(s: SensorStatus) -> tuple[float | None, str]:
+    def temperature(s: SensorStatus, with_upper: bool = True) -> tuple[float | None, str]:
         """The temperature rise the limits act on: max(dT_hat, dT_hi, thermal bound), and which one it is
-        (dT_hi >= dT_hat where the observer has an upper bound)."""
-        cues = [(v, name) for v, name in ((s.dT_hat_c, "dT_hat"), (s.dT_hi_c, "dT_hi"),
+        (dT_hi >= dT_hat where the observer has an upper bound); ``with_upper`` False leaves dT_hi out
+        (the estimates alone, for the hard limit)."""
+        cues = [(v, name) for v, name in ((s.dT_hat_c, "dT_hat"), (s.dT_hi_c if with_upper else None, "dT_hi"),
                                           (s.dT_bound_c, "thermal bound")) if v is not None]
         if not cues:
             return None, ""
