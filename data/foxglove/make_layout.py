@@ -1,5 +1,5 @@
 """Writes ``rl-macro-layout.json`` beside this file with foxglove-sdk's layout API (``foxglove.layouts``):
-force against F_max, dT_hat / dT_hi / bound against dT_max, the IR image, a 3D panel with the tool tip and
+force against F_max, dT_hat / dT_hi / bound (and its groove-heat term) against dT_max, the IR image, a 3D panel with the tool tip and
 the path, and the events log. Topics: ``docs/live.md``. Run: ``python data/foxglove/make_layout.py``."""
 
 from pathlib import Path
@@ -21,6 +21,7 @@ def layout() -> fl.Layout:
         series("/runtime/belief.dT_hat", "dT_hat", "#ff7f0e"),
         series("/runtime/belief.dT_hi", "dT_hi", "#8c564b"),
         series("/runtime/belief.dT_bound", "thermal bound", "#2ca02c"),
+        series("/runtime/belief.dT_groove", "groove term (in the bound)", "#bcbd22"),
         series("/runtime/belief.dT_max", "dT_max", "#d62728", dashed=True)], show_legend=True))
     action = fl.PlotPanel(title="Feed [mm/s]: policy and sent", config=fl.PlotConfig(paths=[
         series("/runtime/action.policy.v_f", "policy v_f", "#9467bd", dashed=True),
