@@ -487,7 +487,8 @@ BASELINE_TEXT = {"bundle": "the policy bundle's constant (its mean action over t
 SPECIMEN_COLUMNS = (("completed", "completed", None), ("dura_breach", "dura breach", None),
                     ("max_dT", "max true dT [C]", 1), ("time_over_dT_s", "time > 30 C [s]", 2),
                     ("time_over_force_s", "time > 27 N [s]", 2), ("max_force", "max F [N]", 1),
-                    ("dT_hi_coverage", "dT_hi coverage", 3), ("cue_coverage", "cue coverage", 3),
+                    ("dT_hi_coverage", "dT_hi coverage", 3), ("bound_coverage", "bound coverage", 3),
+                    ("cue_coverage", "cue coverage", 3), ("max_dT_groove", "max groove term [C]", 1),
                     ("observer_mae_c", "observer MAE [C]", 2), ("feed_holds", "feed holds", None),
                     ("filter_time_s", "filtered [s]", 1), ("duration_s", "cut time [s]", 1))
 """(summary key, heading, decimals or None for as-is) of the per-specimen table."""
