@@ -28,7 +28,7 @@ FIELDS = ["daq_volts", "ir_raw", "ir_t_s", "q", "q_cmd", "tcp_pos", "n_meas", "d
           "depth_mm", "cutting", "robot_t_s", "irrigation_flow_ml_min", "n_actual"]
 
 
-@pytest.mark.parametrize("profile", ["ideal", "realistic"])
+@pytest.mark.parametrize("profile", ["ideal", "realistic", "realistic-lap-heat"])
 def test_chunking_is_bit_identical(profile):
     rng = np.random.default_rng(1)
     cuts = np.sort(rng.uniform(0, 2.6, 9)).round(3)
@@ -43,6 +43,22 @@ def test_chunking_is_bit_identical(profile):
     assert many[0].daq_first_index == 0
     idx = np.cumsum([0] + [b.daq_volts.shape[0] for b in many[:-1]])
     assert [b.daq_first_index for b in many] == idx.tolist()
+
+
+def test_the_groove_heat_only_adds_to_the_rise_and_a_line_never_meets_it():
+    """The lap-heat profile is realistic plus the groove's residual field in dT (the IR frames render
+    from dT): on a rib line, which never comes back, every other stream, the IR frames included, is the
+    same bit for bit and dT differs by less than 1e-9 K."""
+    real = _run("rib-01", 5, [], profile=TwinProfile.realistic())
+    lap = _run("rib-01", 5, [], profile=TwinProfile.from_name("realistic-lap-heat"))
+    assert _cat(lap, "cutting").any()
+    for name in FIELDS:
+        a, b = _cat(real, name), _cat(lap, name)
+        if name == "dT":
+            continue
+        assert np.array_equal(a, b), name
+    d = _cat(lap, "dT") - _cat(real, "dT")
+    assert d.min() >= 0.0 and d.max() < 1e-9
 
 
 def test_deferred_physics_is_bit_identical_and_the_robot_comes_every_tick():
