@@ -54,7 +54,9 @@ def main() -> None:
 @click.option("--workers", type=click.IntRange(min=1), default=2, show_default=True,
               help="Parallel processes (recording, features, trials).")
 @click.option("--no-skull", "--no-skulls", "no_skull", is_flag=True, help="Leave out the skull trials (a-f).")
-@click.option("--twin-profile", type=click.Choice(["realistic", "ideal", "realistic-lap-heat"]), default="realistic", show_default=True,
+# the twin's profiles (twin.PROFILES; named here, as importing twin costs most of a second at start-up)
+@click.option("--twin-profile", type=click.Choice(["realistic", "ideal", "realistic-lap-heat"]), default="realistic",
+              show_default=True,
               help="The twin's nuisances: 'realistic' (burr wear, irrigation, drift, noise), 'ideal', or 'realistic-lap-heat' (realistic, and the bone keeps an earlier pass's heat).")
 def demo_cmd(out, workers, no_skull, twin_profile):
     """Run the whole suite on the twin and write a report (Markdown, PNG, HTML).

@@ -286,7 +286,6 @@ def eval_(specimens, population, kind, prefix, policy_path, observer_path, out, 
         raise click.exceptions.Exit(1)
 
 
-
 @contextmanager
 def _staged_eval(cfg, cache):
     """``cfg`` with its bundles and output folder as local folders (``schemas.storage``)."""

@@ -67,3 +67,15 @@ def test_demo_command_builds_its_config_from_the_options(monkeypatch, tmp_path):
     assert r.exit_code == 0 and seen[-1].skulls == DemoConfig.skulls == tuple(f"skull-{c}" for c in "abcdef")
     r = CliRunner().invoke(main, ["demo", "--help"])
     assert r.exit_code == 0 and "macro demo --out" in r.output
+
+
+def test_the_demo_offers_the_twins_profiles():
+    """``macro_cli`` names the profiles itself (importing ``twin`` would cost the umbrella command most of a
+    second at start-up): they must be the twin's."""
+    import click
+
+    from macro_cli import main
+    from twin import PROFILES
+
+    opt = next(p for p in main.commands["demo"].params if p.name == "twin_profile")
+    assert isinstance(opt.type, click.Choice) and tuple(opt.type.choices) == PROFILES

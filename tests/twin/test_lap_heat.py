@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from twin.lap_heat import ALPHA_MM2_S, COOL_TAU_S, NEAR_TRAVEL_MM, GrooveHeat, point_source_rise
+from twin.lap_heat import ALPHA_MM2_S, COOL_TAU_S, GrooveHeat, point_source_rise
 from twin.profile import PROFILES, TwinProfile
 
 
@@ -47,7 +47,6 @@ def test_the_next_lap_meets_the_previous_laps_heat_and_a_straight_cut_never_does
     assert 1.0 < out[-1] < 3.0  # about 2 C from the lap 1.2 mm above, 31 s before
     line = np.c_[np.arange(len(tip)) * 0.03, np.zeros(len(tip)), np.full(len(tip), -1.0)]
     assert _run(line, 37).max() < 1e-9  # sources >= NEAR_TRAVEL_MM behind, moving away
-    assert NEAR_TRAVEL_MM == 10.0
 
 
 def test_the_field_is_bit_identical_however_the_ticks_are_split():
