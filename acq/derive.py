@@ -1,13 +1,18 @@
-"""Derive the Parquet tables of a session from its MCAP file (at stop, and by ``acq recover``).
+"""Derive the Parquet tables of a session from its messages (at stop, and by ``acq recover``).
 
-One reader for both cases: records are read in order and a truncated tail (a killed recorder) ends the
-read at the last whole chunk. Tables go to temporary names, then are renamed.
+One collector (``TableCollector``) builds the tables from the messages, in the order they were written,
+whether they are read back from ``raw.mcap`` (``derive_tables``: a truncated tail, as a killed recorder
+leaves, ends the read at the last whole chunk) or handed over by the session writer as it writes them
+(``McapSessionWriter(collect=True)``): a protobuf message and its decoded bytes hold the same values, so
+both give the same tables (tested), and the second skips reading the file back. Tables go to temporary
+names, then are renamed; they are written side by side in threads (Parquet encoding releases the GIL).
 """
 
 from __future__ import annotations
 
 import os
 from collections import defaultdict
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -61,12 +66,15 @@ def _read_messages(path: Path):
             yield "__truncated__", str(exc), 0
 
 
-class _Collected:
-    """Messages of ``raw.mcap`` gathered per table, one method per topic."""
+class TableCollector:
+    """Messages of a session gathered per table, one method per topic: ``add`` each message in the order
+    it is written, then ``result`` builds the tables."""
 
     LEVELS = {1: "debug", 2: "info", 3: "warning", 4: "error", 5: "fatal"}
 
     def __init__(self) -> None:
+        self.last_t_ns = 0
+        self.messages = 0
         self.force_tare: dict | None = None
         self.force_blocks, self.audio_blocks, self.ir_rows = [], [], []
         self.rob, self.spin, self.truth = defaultdict(list), defaultdict(list), defaultdict(list)
@@ -75,6 +83,21 @@ class _Collected:
                          T.TOPIC_JOINTS: self.joints, T.TOPIC_JOINTS_CMD: self.joints_cmd, T.TOPIC_TCP: self.tcp,
                          T.TOPIC_TCP_CMD: self.tcp_cmd, T.TOPIC_SPINDLE: self.spindle, T.TOPIC_TRUTH: self.truth_row,
                          T.TOPIC_TRUTH_IR: self.truth_ir, T.TOPIC_EVENTS: self.event}
+
+    def add(self, topic: str, msg, log_time_ns: int) -> None:
+        """One message of ``topic`` (a decoded or a freshly built protobuf message) at ``log_time_ns``."""
+        self.messages += 1
+        self.last_t_ns = max(self.last_t_ns, log_time_ns)
+        handler = self.handlers.get(topic)
+        if handler is not None:
+            handler(msg)
+
+    def result(self, *, daq_t_first_ns: int | None = None, audio_scale: float = 1.0,
+               truncated: bool = False) -> Derived:
+        """Every table of the messages added so far (see ``derive_tables`` for the arguments)."""
+        tables = self.tables(daq_t_first_ns, audio_scale)
+        return Derived(tables=tables, last_t_ns=self.last_t_ns, truncated=truncated, messages=self.messages,
+                       counts={k: v.num_rows for k, v in tables.items()}, force_tare=self.force_tare)
 
     def force(self, msg) -> None:
         codes = np.frombuffer(msg.data, dtype="<i2").reshape(-1, len(msg.channels))
@@ -145,21 +168,14 @@ def derive_tables(mcap_path: Path, *, daq_t_first_ns: int | None = None, audio_s
 
     ``audio_scale`` [Pa per code] converts the pcm-s16 microphone codes (the manifest's audio channel).
     """
-    got = _Collected()
-    truncated, last_t, n_msgs = False, 0, 0
+    got = TableCollector()
+    truncated = False
     for topic, msg, log_time in _read_messages(Path(mcap_path)):
         if topic == "__truncated__":
             truncated = True
             break
-        n_msgs += 1
-        last_t = max(last_t, log_time)
-        handler = got.handlers.get(topic)
-        if handler is not None:
-            handler(msg)
-    tables = got.tables(daq_t_first_ns, audio_scale)
-    counts = {k: v.num_rows for k, v in tables.items()}
-    return Derived(tables=tables, last_t_ns=last_t, truncated=truncated, messages=n_msgs, counts=counts,
-                   force_tare=got.force_tare)
+        got.add(topic, msg, log_time)
+    return got.result(daq_t_first_ns=daq_t_first_ns, audio_scale=audio_scale, truncated=truncated)
 
 
 def _t_first(force_blocks, daq_t_first_ns):
@@ -228,17 +244,24 @@ def _robot_table(rob) -> pa.Table:
     return pa.Table.from_pydict(cols, schema=S.ROBOT)
 
 
-def write_tables(folder: Path, tables: dict[str, pa.Table]) -> list[str]:
-    """Write each table as ``<name>.parquet`` (temporary name, then rename). Returns file names."""
-    names = []
-    for name, table in tables.items():
+def write_tables(folder: Path, tables: dict[str, pa.Table], *, threads: int = 3) -> list[str]:
+    """Write each table as ``<name>.parquet`` (temporary name, then rename), up to ``threads`` at once.
+    Returns the file names, in the order of ``tables``."""
+    def write(name: str, table: pa.Table) -> str:
         final = Path(folder) / f"{name}.parquet"
         tmp = final.with_name(f".{final.name}.tmp-{os.getpid()}")
         row_group = 64 if name == "ir" else 1 << 20
         pq.write_table(table, tmp, compression="zstd", row_group_size=row_group)
         os.replace(tmp, final)
-        names.append(final.name)
-    return names
+        return final.name
+
+    if threads <= 1 or len(tables) <= 1:
+        return [write(n, t) for n, t in tables.items()]
+    # the largest first, so the small ones fill in beside them
+    order = sorted(tables, key=lambda n: -tables[n].nbytes)
+    with ThreadPoolExecutor(max_workers=threads, thread_name_prefix="parquet") as pool:
+        done = {n: pool.submit(write, n, tables[n]) for n in order}
+        return [done[n].result() for n in tables]
 
 
 def audio_scale(manifest_devices: dict) -> float:

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import logging
 import shutil
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -37,7 +38,7 @@ from schemas.errors import DataError, UsageError
 from schemas.rig import AUDIO_CHANNEL
 
 from .clock import Clock, WallClock
-from .derive import audio_scale, derive_tables, write_tables
+from .derive import TableCollector, audio_scale, derive_tables, write_tables
 from .devices.base import AnalogBlock, DeviceError, RobotBlock, SpindleBlock, ThermalFrame, TruthBlock
 from .rig import Rig
 from .tare import ForceTare
@@ -157,7 +158,7 @@ class SessionRun:
         log.addHandler(self._handler)
         self.manifest.save(self.folder)
         self.writer = (McapSessionWriter(self.folder / MCAP_NAME, flush_every_s=self.flush_every_s,
-                                         threaded=self.threaded) if self.record else NullWriter())
+                                         threaded=self.threaded, collect=True) if self.record else NullWriter())
         self.writer.start()
         return self
 
@@ -295,7 +296,8 @@ class SessionRun:
         else:
             status = "incomplete" if stopped_early or self.lost or self.faults else "complete"
             if self.record:
-                derived = finalise_session(self.folder, self.manifest, status=status, stop_ns=t_stop)
+                derived = finalise_session(self.folder, self.manifest, status=status, stop_ns=t_stop,
+                                           collected=self.writer.collected)
             else:
                 self.manifest.status, self.manifest.stop_ns, derived = status, t_stop, {}
             self._save_counters()
@@ -351,19 +353,22 @@ class SessionRun:
             self._handler = None
 
 
-def finalise_session(folder: Path, manifest: Manifest, *, status: str, stop_ns: int | None = None) -> dict:
-    """Derive the tables from ``raw.mcap``, hash every file, and save the manifest with ``status``.
-    Returns the derived row counts per table."""
-    derived = derive_tables(folder / MCAP_NAME, daq_t_first_ns=manifest.devices["daq"].get("t_first_ns"),
-                            audio_scale=audio_scale(manifest.devices))
+def finalise_session(folder: Path, manifest: Manifest, *, status: str, stop_ns: int | None = None,
+                     collected: TableCollector | None = None) -> dict:
+    """Derive the tables (from ``collected``, the writer's collector, or else by reading ``raw.mcap``),
+    hash every file, and save the manifest with ``status``. Returns the derived row counts per table."""
+    kw = {"daq_t_first_ns": manifest.devices["daq"].get("t_first_ns"), "audio_scale": audio_scale(manifest.devices)}
+    derived = collected.result(**kw) if collected is not None else derive_tables(folder / MCAP_NAME, **kw)
     names = write_tables(folder, derived.tables)
     manifest.status = status
     if derived.force_tare is not None:
         manifest.devices["daq"]["tare"] = derived.force_tare
     manifest.stop_ns = stop_ns if stop_ns is not None else derived.last_t_ns
     manifest.counters["samples"] = derived.counts
-    manifest.files = {n: {"sha256": sha256_file(folder / n), "bytes": (folder / n).stat().st_size}
-                      for n in [MCAP_NAME] + sorted(names)}
+    files = [MCAP_NAME] + sorted(names)
+    with ThreadPoolExecutor(max_workers=2, thread_name_prefix="sha256") as pool:  # hashlib releases the GIL
+        digests = list(pool.map(lambda n: sha256_file(folder / n), files))
+    manifest.files = {n: {"sha256": d, "bytes": (folder / n).stat().st_size} for n, d in zip(files, digests)}
     if derived.truncated:
         manifest.notes.append("raw.mcap ended in an incomplete chunk; data after the last whole chunk is lost")
     manifest.save(folder)

@@ -9,6 +9,10 @@ A loop on a virtual clock (no idle time) starts the writer with ``threaded=False
 after its ticks: encoding and chunk compression then never run beside a tick. (With the thread, the
 twin's rib trial on 2 cores had servo-tick p99 0.72 ms; pumped, 0.39 ms.) On a wall clock the thread is
 the better choice: it works while the loop sleeps.
+
+With ``collect=True`` every message is also handed to an ``acq.derive.TableCollector`` as it is written,
+so the session's tables are ready at ``finish()`` (``writer.collected``) without reading ``raw.mcap``
+back; ``acq recover`` still derives them from the file.
 """
 
 from __future__ import annotations
@@ -34,6 +38,7 @@ from mcap_protobuf.schema import register_schema
 
 from schemas import topics as T
 
+from .derive import TableCollector
 from .devices.base import AnalogChannel, FrameTruth, RobotBlock, SpindleBlock, ThermalFrame, TruthBlock
 
 LEVELS = {"debug": Log.DEBUG, "info": Log.INFO, "warning": Log.WARNING, "error": Log.ERROR, "fatal": Log.FATAL}
@@ -65,8 +70,9 @@ class NullWriter:
 
 class McapSessionWriter:
     def __init__(self, path: Path, *, chunk_size: int = 1 << 20, flush_every_s: float = 0.5,
-                 queue_blocks: int = 256, threaded: bool = True):
+                 queue_blocks: int = 256, threaded: bool = True, collect: bool = False):
         self.path = Path(path)
+        self.collected: TableCollector | None = TableCollector() if collect else None
         self.chunk_size = chunk_size
         self.flush_every_ns = int(flush_every_s * 1e9)
         self.threaded = threaded
@@ -194,6 +200,8 @@ class McapSessionWriter:
         data = msg.SerializeToString()
         self._mcap.add_message(channel_id=self._channel(topic, type(msg)), log_time=t_ns, publish_time=t_ns,
                                data=data)
+        if self.collected is not None:
+            self.collected.add(topic, msg, t_ns)
         self.bytes_in += len(data)
         self.messages += 1
         self._last_t_ns = max(self._last_t_ns, t_ns)

@@ -15,8 +15,10 @@ from schemas.errors import DataError
 from .mapping import StateMap
 
 
-def read_topics(path: Path, topics: dict[str, str], stamp: str) -> dict[str, list[tuple[int, object]]]:
-    """``key -> [(t_ns, message)]`` for each ``key: topic``; ``stamp`` "header" or "bag" (receive time)."""
+def read_topics(path: Path, topics: dict[str, str], stamp: str,
+                labels: dict[str, str] | None = None) -> dict[str, list[tuple[int, object]]]:
+    """``key -> [(t_ns, message)]`` for each ``key: topic``; ``stamp`` "header" or "bag" (receive time).
+    ``labels``: the mapping key to fix for each ``key``, for the error a missing topic gets."""
     try:
         reader = AnyReader([Path(path)], default_typestore=get_typestore(Stores.ROS2_HUMBLE))
         reader.open()
@@ -26,8 +28,9 @@ def read_topics(path: Path, topics: dict[str, str], stamp: str) -> dict[str, lis
         have = {c.topic for c in reader.connections}
         for key, topic in topics.items():
             if topic not in have:
+                label = (labels or {}).get(key, f"[topics] {key}")
                 raise DataError(f"{path}: no topic {topic!r} (the bag has: {', '.join(sorted(have))}); "
-                                f"fix [topics] {key} in the mapping")
+                                f"fix {label} in the mapping")
         by_topic = {t: k for k, t in topics.items()}
         out: dict[str, list] = {k: [] for k in topics}
         conns = [c for c in reader.connections if c.topic in by_topic]
@@ -39,6 +42,25 @@ def read_topics(path: Path, topics: dict[str, str], stamp: str) -> dict[str, lis
         return out
     finally:
         reader.close()
+
+
+def read_state_topics(maps: dict[str, StateMap]) -> dict[str, dict[str, list[tuple[int, object]]]]:
+    """``read_topics`` of each map (keyed by its mapping section, ``robot`` or ``spindle``), with one pass
+    over each bag: both streams' topics usually come from the same bag, and deserialising its messages is
+    what reading the robot's state costs."""
+    passes: dict[tuple[str, str], dict[str, str]] = {}
+    for sec, m in maps.items():
+        topics = passes.setdefault((str(Path(m.file).resolve()), m.time.kind), {})
+        topics.update({f"{sec}:{k}": t for k, t in m.topics.items()})
+    got: dict[str, list] = {}
+    for (file, kind), topics in passes.items():
+        first: dict[str, str] = {}  # a topic named under two keys is read once and handed to both
+        for key, topic in topics.items():
+            first.setdefault(topic, key)
+        labels = {key: "[{}.topics] {}".format(*key.split(":", 1)) for key in first.values()}
+        rows = read_topics(Path(file), {k: t for t, k in first.items()}, kind, labels)
+        got.update({key: rows[first[topic]] for key, topic in topics.items()})
+    return {sec: {k: got[f"{sec}:{k}"] for k in m.topics} for sec, m in maps.items()}
 
 
 def _times(rows: list, what: str) -> np.ndarray:
@@ -61,9 +83,10 @@ def nearest(t_src: np.ndarray, values: np.ndarray, t: np.ndarray) -> np.ndarray:
     return values[pick]
 
 
-def robot_columns(m: StateMap) -> dict[str, np.ndarray]:
-    """Robot state at the measured joint states' times: q, q_cmd, tcp_pos, tcp_quat, tcp_pos_cmd."""
-    got = read_topics(m.file, m.topics, m.time.kind)
+def robot_columns(m: StateMap, got: dict | None = None) -> dict[str, np.ndarray]:
+    """Robot state at the measured joint states' times: q, q_cmd, tcp_pos, tcp_quat, tcp_pos_cmd.
+    ``got``: the messages of ``m.topics`` if already read (``read_state_topics``)."""
+    got = read_topics(m.file, m.topics, m.time.kind) if got is None else got
     t = _times(got["joints"], f"{m.file}: {m.topics['joints']}")
     q = np.array([r[1].position for r in got["joints"]], dtype=np.float64)
     if q.ndim != 2 or q.shape[1] != 7:
@@ -92,9 +115,10 @@ def _pose(msg) -> tuple[float, ...]:
     return (p.x, p.y, p.z, o.x, o.y, o.z, o.w)
 
 
-def spindle_columns(m: StateMap) -> dict[str, np.ndarray]:
-    """Spindle state at the measured speed's times: n_meas, n_cmd [rpm] (n_cmd = n_meas without a topic)."""
-    got = read_topics(m.file, m.topics, m.time.kind)
+def spindle_columns(m: StateMap, got: dict | None = None) -> dict[str, np.ndarray]:
+    """Spindle state at the measured speed's times: n_meas, n_cmd [rpm] (n_cmd = n_meas without a topic).
+    ``got``: as for ``robot_columns``."""
+    got = read_topics(m.file, m.topics, m.time.kind) if got is None else got
     t = _times(got["n_meas"], f"{m.file}: {m.topics['n_meas']}")
     meas = np.array([_field(r[1], m.msg_field, m) for r in got["n_meas"]], dtype=np.float64)
     cmd = meas

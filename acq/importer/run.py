@@ -1,9 +1,9 @@
 """``acq import``: one recording made elsewhere -> one session of format v1 (status ``imported``).
 
 The streams go through the project's own MCAP writer (``acq.writer.McapSessionWriter``) in time order,
-one DAQ block at a time, and the tables are derived from ``raw.mcap`` by ``acq.session.finalise_session``,
-exactly as a recording's. Everything is written into a temporary folder next to the target, renamed
-at the end; on any fault it is removed, so no partial session is left behind.
+one DAQ block at a time, and the tables are derived from the messages it writes by
+``acq.session.finalise_session``, exactly as a recording's. Everything is written into a temporary
+folder next to the target, renamed at the end; on any fault it is removed, so no partial session is left.
 """
 
 from __future__ import annotations
@@ -11,6 +11,7 @@ from __future__ import annotations
 import os
 import shutil
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -80,19 +81,21 @@ def write_session(folder: Path, m: Mapping, src: Sources, sid: str, block_s: flo
     daq = src.daq
     t0 = daq.t_first_ns
     t_stop = int(daq.sample_t_ns(np.array([daq.n_samples]))[0])
-    manifest = build_manifest(m, src, sid, t0, t_stop)
-    manifest.save(folder)
-    writer = McapSessionWriter(folder / MCAP_NAME, threaded=False)
-    try:
-        with writer:
-            writer.add_event(t0, "start", {"session_id": sid, "source": "acq import"})
-            for t, detail in action_events(m, t0):
-                writer.add_event(t, "action", detail)
-            write_streams(writer, src, max(1, int(block_s * daq.fs_hz)))
-            writer.add_event(t_stop, "stop", {"stopped_early": False, "lost": [], "faults": []})
-    except WriterError as exc:
-        raise DataError(f"writing {folder / MCAP_NAME} failed: {exc}") from None
-    finalise_session(folder, manifest, status="imported", stop_ns=t_stop)
+    writer = McapSessionWriter(folder / MCAP_NAME, threaded=False, collect=True)
+    # the sources' SHA-256 on the second core while the streams are written (hashlib releases the GIL)
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="sha256") as pool:
+        hashes = pool.submit(source_files, m)
+        try:
+            with writer:
+                writer.add_event(t0, "start", {"session_id": sid, "source": "acq import"})
+                for t, detail in action_events(m, t0):
+                    writer.add_event(t, "action", detail)
+                write_streams(writer, src, max(1, int(block_s * daq.fs_hz)))
+                writer.add_event(t_stop, "stop", {"stopped_early": False, "lost": [], "faults": []})
+        except WriterError as exc:
+            raise DataError(f"writing {folder / MCAP_NAME} failed: {exc}") from None
+        manifest = build_manifest(m, src, sid, t0, t_stop, hashes.result())
+    finalise_session(folder, manifest, status="imported", stop_ns=t_stop, collected=writer.collected)
     return manifest
 
 
@@ -150,7 +153,7 @@ def action_events(m: Mapping, t0: int) -> list[tuple[int, dict]]:
             for i in np.flatnonzero(keep)]
 
 
-def build_manifest(m: Mapping, src: Sources, sid: str, t0: int, t_stop: int) -> Manifest:
+def build_manifest(m: Mapping, src: Sources, sid: str, t0: int, t_stop: int, sources: list[dict]) -> Manifest:
     steps = [{"t_s": s[0], "v_f": s[1], "n": s[2], "a_p": s[3]} for s in m.actions.steps]
     first = steps[0] if steps else {"v_f": None, "n": None, "a_p": None}
     return Manifest(
@@ -161,7 +164,7 @@ def build_manifest(m: Mapping, src: Sources, sid: str, t0: int, t_stop: int) -> 
         clock={"kind": "wall", "origin_unix_ns": t0, "source": "imported: the DAQ's clock"},
         software={"name": "rl-macro", "version": SOFTWARE_VERSION,
                   "config": {"command": "acq import", "mapping": str(m.path)}},
-        start_ns=t0, status="recording", provenance=provenance(m, src))
+        start_ns=t0, status="recording", provenance=provenance(m, src, sources))
 
 
 def devices(m: Mapping, src: Sources) -> dict:
@@ -181,9 +184,13 @@ def devices(m: Mapping, src: Sources) -> dict:
     }
 
 
-def provenance(m: Mapping, src: Sources) -> dict:
-    """Each source file with its SHA-256, the mapping (path, SHA-256, text) and the streams' alignment."""
-    files = [{"path": str(p), "sha256": sha256_file(p), "bytes": p.stat().st_size} for p in m.source_files()]
+def source_files(m: Mapping) -> list[dict]:
+    """Each source file the mapping names, with its SHA-256 and size."""
+    return [{"path": str(p), "sha256": sha256_file(p), "bytes": p.stat().st_size} for p in m.source_files()]
+
+
+def provenance(m: Mapping, src: Sources, files: list[dict]) -> dict:
+    """The source files (``source_files``), the mapping (path, SHA-256, text) and the streams' alignment."""
     return {"tool": "acq import", "mapping": {"path": str(m.path), "sha256": sha256_file(m.path), "text": m.text},
             "sources": files, "readers": {"daq": m.daq.reader, "thermal": m.thermal.reader,
                                           "robot": m.robot.reader, "spindle": m.spindle.reader},

@@ -15,7 +15,7 @@ from ..devices.base import RobotBlock, SpindleBlock
 from .align import estimate_offset, force_envelope, hot_spot
 from .daq import DaqSource
 from .mapping import Mapping, ThermalMap
-from .state import robot_block, spindle_block
+from .state import state_blocks
 from .table import open_table_daq, read_columns, to_ns
 from .tdms import open_tdms
 from .thermal import FrameSource, open_frames
@@ -42,8 +42,7 @@ def open_sources(m: Mapping) -> Iterator[Sources]:
     daq = open_tdms(m.daq) if m.daq.reader == "tdms" else open_table_daq(m.daq)
     frames = None
     try:
-        robot = robot_block(m.robot, int(round(m.robot.time.offset_s * 1e9)))
-        spindle = spindle_block(m.spindle, int(round(m.spindle.time.offset_s * 1e9)))
+        robot, spindle = state_blocks(m.robot, m.spindle)
         if m.thermal.reader == "none":
             yield Sources(daq, None, np.empty(0, np.int64), robot, spindle, {"thermal": {"method": "none"}})
             return

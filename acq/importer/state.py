@@ -8,7 +8,7 @@ from schemas.errors import DataError
 
 from ..devices.base import RobotBlock, SpindleBlock
 from .mapping import StateMap
-from .rosbag import robot_columns, spindle_columns
+from .rosbag import read_state_topics, robot_columns, spindle_columns
 from .table import read_columns, to_ns
 
 
@@ -28,10 +28,21 @@ def _table(m: StateMap, keys: list[str], optional: tuple[str, ...]) -> dict[str,
     return cols
 
 
-def robot_block(m: StateMap, offset_ns: int = 0) -> RobotBlock:
-    """Every robot state of the recording, times shifted by ``offset_ns``."""
+def state_blocks(robot: StateMap, spindle: StateMap) -> tuple[RobotBlock, SpindleBlock]:
+    """``robot_block`` and ``spindle_block`` of the mapping (times shifted by each stream's declared
+    offset), with one pass over a bag that holds both."""
+    both = robot.reader == spindle.reader == "rosbag"
+    got = read_state_topics({"robot": robot, "spindle": spindle}) if both else {}
+    off = lambda m: int(round(m.time.offset_s * 1e9))  # noqa: E731
+    return (robot_block(robot, off(robot), got.get("robot")),
+            spindle_block(spindle, off(spindle), got.get("spindle")))
+
+
+def robot_block(m: StateMap, offset_ns: int = 0, got: dict | None = None) -> RobotBlock:
+    """Every robot state of the recording, times shifted by ``offset_ns`` (``got``: its bag's messages,
+    if already read)."""
     if m.reader == "rosbag":
-        c = robot_columns(m)
+        c = robot_columns(m, got)
     else:
         q = [f"q{i}" for i in range(1, 8)]
         cmd = tuple(f"{k}_cmd" for k in q) + ("x_cmd", "y_cmd", "z_cmd")
@@ -45,10 +56,11 @@ def robot_block(m: StateMap, offset_ns: int = 0) -> RobotBlock:
     return RobotBlock(c["t_ns"] + offset_ns, c["q"], c["q_cmd"], c["tcp_pos"], c["tcp_quat"], c["tcp_pos_cmd"])
 
 
-def spindle_block(m: StateMap, offset_ns: int = 0) -> SpindleBlock:
-    """Every spindle state of the recording, times shifted by ``offset_ns``."""
+def spindle_block(m: StateMap, offset_ns: int = 0, got: dict | None = None) -> SpindleBlock:
+    """Every spindle state of the recording, times shifted by ``offset_ns`` (``got``: as for
+    ``robot_block``)."""
     if m.reader == "rosbag":
-        c = spindle_columns(m)
+        c = spindle_columns(m, got)
     else:
         c = _table(m, ["t", "n_meas", "n_cmd", "fault"], ("n_cmd", "fault"))
         c.setdefault("n_cmd", c["n_meas"])

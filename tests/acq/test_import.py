@@ -1,6 +1,7 @@
 """``acq import``: a twin session exported with the real writers (TDMS, TIFF, ROS 2 bag) comes back as
 the same session; bad input is one line, an exit code and nothing left behind."""
 
+import dataclasses
 import json
 import shutil
 import tomllib
@@ -136,6 +137,8 @@ def _swap_times(m):
     (_truncate, 1, "truncated TDMS file", True),
     (lambda m: _edit(m, 'source = "cDAQ1Mod1/ai2"', 'source = "cDAQ1Mod1/ai9"'), 1, "no channel 'cDAQ1Mod1/ai9'", False),
     (lambda m: _edit(m, 'pose = "/iiwa/tool_pose"', 'pose = "/tcp"'), 1, "no topic '/tcp'", False),
+    (lambda m: _edit(m, 'n_cmd = "/spindle/speed_cmd"', 'n_cmd = "/speed"'), 1,
+     "/spindle/speed_cmd); fix [spindle.topics] n_cmd in the mapping", False),
     (_bad_frame, 1, "mismatched frame sizes: page 7", False),
     (_swap_times, 1, "ir_times.csv: IR frame times: timestamps not increasing at frame 5", False),
     (lambda m: _edit(m, 'reader = "tiff"', 'reader = "tif"'), 2, "[thermal] reader: 'tif' is not one of", True),
@@ -173,3 +176,29 @@ def test_templates_parse_and_name_the_mapping_file_and_key(tmp_path):
     assert r.returncode == 0 and (tmp_path / "m.toml").read_text() == template("lab")
     with pytest.raises(MappingError, match=r"m\.toml: \[daq\] file: 'force.tdms' does not exist"):
         run_import(ImportConfig(mapping=tmp_path / "m.toml", out=tmp_path / "s"))
+
+
+def test_robot_and_spindle_topics_of_one_bag_are_read_in_one_pass(exported, monkeypatch):
+    """The robot's and the spindle's topics come from the same bag: it is opened and deserialised once,
+    with the same messages as two separate reads, and a missing topic names its own mapping section."""
+    from acq.importer import rosbag
+    from acq.importer.mapping import load_mapping
+    from schemas.errors import DataError
+
+    m = load_mapping(exported)
+    alone = {"robot": rosbag.read_topics(m.robot.file, m.robot.topics, m.robot.time.kind),
+             "spindle": rosbag.read_topics(m.spindle.file, m.spindle.topics, m.spindle.time.kind)}
+    calls = []
+    real = rosbag.read_topics
+    monkeypatch.setattr(rosbag, "read_topics", lambda *a, **k: calls.append(a[1]) or real(*a, **k))
+    shared = rosbag.read_state_topics({"robot": m.robot, "spindle": m.spindle})
+    assert len(calls) == 1 and len(calls[0]) == len(m.robot.topics) + len(m.spindle.topics)
+    for sec in ("robot", "spindle"):
+        assert shared[sec].keys() == alone[sec].keys()
+        for key, rows in alone[sec].items():
+            assert [t for t, _ in shared[sec][key]] == [t for t, _ in rows] and len(rows) > 100
+            assert repr(shared[sec][key][-1][1]) == repr(rows[-1][1])
+    bad = dataclasses.replace(m.spindle, topics={**m.spindle.topics, "n_cmd": "/speed"})
+    monkeypatch.setattr(rosbag, "read_topics", real)
+    with pytest.raises(DataError, match=r"no topic '/speed' .*fix \[spindle\.topics\] n_cmd in the mapping"):
+        rosbag.read_state_topics({"robot": m.robot, "spindle": bad})

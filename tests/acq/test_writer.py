@@ -37,3 +37,24 @@ def test_threaded_writer_ignores_pump(tmp_path):
         w.add_event(5, "only")
         w.pump()  # the thread writes; pumping changes nothing
     assert _events(tmp_path / "raw.mcap") == [(5, "only")]
+
+
+def test_tables_collected_while_writing_equal_those_read_back_from_the_file(twin_session):
+    """A recording's tables come from the writer's collector; ``acq recover`` reads raw.mcap back. Every
+    table (force, audio, IR, robot, spindle, events and the twin's truth) must be the same either way."""
+    import pyarrow.parquet as pq
+
+    from acq.derive import audio_scale, derive_tables
+    from schemas.manifest import load_manifest
+
+    m = load_manifest(twin_session)
+    back = derive_tables(twin_session / "raw.mcap", daq_t_first_ns=m.devices["daq"]["t_first_ns"],
+                         audio_scale=audio_scale(m.devices))
+    assert set(back.tables) == {p.stem for p in twin_session.glob("*.parquet")}
+    assert {"force", "audio", "ir", "robot", "spindle", "events", "truth", "truth_ir"} <= set(back.tables)
+    for name, table in back.tables.items():
+        written = pq.read_table(twin_session / f"{name}.parquet")
+        assert written.num_rows == table.num_rows > 0, name
+        assert written.equals(table), name
+    assert m.counters["samples"] == back.counts
+    assert m.devices["daq"]["tare"] == back.force_tare
