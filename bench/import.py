@@ -6,13 +6,17 @@
    the robot/spindle bag of a short session and no IR, imported in a subprocess; peak RSS
    (``resource.getrusage`` maxrss) of that process and tracemalloc's peak of the reading pass alone.
 
-    PYTHONPATH=. python bench/import.py [--seconds 20] [--long-min 10]
+    PYTHONPATH=. python bench/import.py [--seconds 20] [--long-min 10] [--repeats 3]
+
+The first import in a process also pays what a process pays once (the readers' code, ROS type stores);
+the repeats give the per-recording cost, which is what a long recording's import time grows with.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -44,17 +48,22 @@ print(json.dumps({"samples": n, "read_peak_mb": read_peak / 1e6, "import_s": tim
 """
 
 
-def rig_streams(tmp: Path, seconds: float) -> dict:
+def rig_streams(tmp: Path, seconds: float, repeats: int = 3) -> dict:
     from acq.importer import ImportConfig, run_import
     from acq.importer.export_fixture import export_session
     from acq.recorder import RecordConfig, record
 
     rec = record(RecordConfig(out=tmp / "orig", duration_s=seconds, seed=0, session_id="orig"))
     mapping = export_session(rec.path, tmp / "foreign")
-    t = time.perf_counter()
-    res = run_import(ImportConfig(mapping=mapping, out=tmp / "imported"))
-    wall = time.perf_counter() - t
-    return {"recording_s": res.recording_s, "import_s": wall, "x_real_time": res.recording_s / wall}
+    walls = []
+    for k in range(1 + repeats):  # the first pays what a process pays once (readers' code, type stores)
+        t = time.perf_counter()
+        res = run_import(ImportConfig(mapping=mapping, out=tmp / f"imported{k}"))
+        walls.append(time.perf_counter() - t)
+        shutil.rmtree(tmp / f"imported{k}")
+    warm = float(np.median(walls[1:])) if repeats else walls[0]
+    return {"recording_s": res.recording_s, "import_s": walls[0], "x_real_time": res.recording_s / walls[0],
+            "warm_s": warm, "x_warm": res.recording_s / warm}
 
 
 def long_tdms(tmp: Path, minutes: float) -> dict:
@@ -97,12 +106,14 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seconds", type=float, default=20.0)
     ap.add_argument("--long-min", type=float, default=10.0)
+    ap.add_argument("--repeats", type=int, default=3, help="imports of the same recording after the first")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
-        a = rig_streams(tmp, args.seconds)
+        a = rig_streams(tmp, args.seconds, args.repeats)
         print(f"rig streams: {a['recording_s']:.1f} s recording imported in {a['import_s']:.2f} s = "
-              f"{a['x_real_time']:.1f}x real time")
+              f"{a['x_real_time']:.1f}x real time (the process's first import); again: {a['warm_s']:.2f} s = "
+              f"{a['x_warm']:.1f}x real time (median of {args.repeats})")
         b = long_tdms(tmp, args.long_min)
         print(f"long TDMS: {b['recording_s']:.0f} s, {b['tdms_mb']:.0f} MB (written in {b['write_s']:.1f} s), imported in "
               f"{b['import_s']:.1f} s = {b['x_real_time']:.1f}x real time; peak RSS {b['maxrss_mb']:.0f} MB; "
