@@ -202,7 +202,7 @@ def executor_options(command):
     """``--executor local|ray``, ``--ray-address ADDR`` and ``--retries N`` (``schemas.executor``) on a
     command that also has ``--workers``; :func:`executor_config` turns them into an ``ExecutorConfig``."""
     command = click.option("--retries", type=click.IntRange(min=0), default=2, show_default=True,
-                           help="Ray: extra attempts of a task whose worker died or that crashed (bad data is "
+                           help="Extra attempts of a task whose worker died or that crashed (bad data is "
                                 "reported, never retried).")(command)
     command = click.option("--ray-address", default=None, metavar="ADDR",
                            help="With --executor ray: the cluster to join (HOST:PORT of `ray start --head`, or "

@@ -6,8 +6,10 @@ and ``runtime eval`` (one specimen's trials) map a task function over their unit
 
 - ``local`` (the default): ``workers`` 1 runs the tasks one after the other in this process; more start a
   ``ProcessPoolExecutor`` of that many processes (spawned, not forked, while this process is connected to
-  Ray). A task that raises yields its exception; a worker that dies breaks the pool
-  (``BrokenProcessPool`` for the tasks left), as it always did.
+  Ray), with at most ``workers`` tasks in flight. A task that raises anything but one of the caller's
+  ``faults`` runs again, up to ``retries`` more times, then yields its exception. A worker that dies
+  breaks the pool: a new pool is started and the tasks that were in flight run again one at a time, so
+  the task whose run kills its worker is the one charged (``TaskFailed`` after ``1 + retries`` deaths).
 - ``ray``: each task is a Ray task of one CPU, at most ``workers`` of them in flight. :func:`executor_session`
   starts a local Ray of ``workers`` CPUs (no ``ray_address``) or joins the cluster at ``ray_address``, and
   shuts down only a Ray it started. A task whose worker dies, or that raises anything but one of the
@@ -24,12 +26,16 @@ import multiprocessing
 import os
 import socket
 import sys
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from collections import deque
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any, Callable, Iterable, Iterator
 
 from .errors import DataError, UsageError
+
+log = logging.getLogger(__name__)
 
 EXECUTORS = ("local", "ray")
 RAY_FIX = "pip install -e '.[ray]'"
@@ -41,7 +47,8 @@ CONNECT_TIMEOUT_S = 3.0
 class ExecutorConfig:
     """``kind``: ``local`` or ``ray``; ``workers``: processes (local) or tasks in flight, and the CPUs of a
     Ray it starts (ray); ``ray_address``: a cluster to join (``HOST:PORT``, ``ray://HOST:PORT`` or
-    ``auto``; None starts a local Ray); ``retries``: extra attempts of a Ray task that crashed."""
+    ``auto``; None starts a local Ray); ``retries``: extra attempts of a task that crashed or whose worker
+    died (on either executor)."""
 
     kind: str = "local"
     workers: int = 1
@@ -77,8 +84,8 @@ class TaskCounts:
 
 
 class TaskFailed(DataError):
-    """A Ray task that did not finish in ``1 + retries`` attempts for a reason other than its own
-    exception (its worker or node died, it could not be scheduled)."""
+    """A task that did not finish in ``1 + retries`` attempts for a reason other than its own exception
+    (its worker process or node died; on Ray also: it could not be scheduled)."""
 
 
 def _import_ray():
@@ -159,27 +166,88 @@ def map_tasks(fn: Callable[[Any], Any], items: Iterable, cfg: ExecutorConfig, *,
     if cfg.workers <= 1:
         for item in items:
             counts.started(1)
-            try:
-                outcome = fn(item)
-            except Exception as exc:  # noqa: BLE001 - the caller sorts faults from bugs
-                outcome = exc
+            for attempt in range(1 + cfg.retries):
+                try:
+                    outcome = fn(item)
+                except Exception as exc:  # noqa: BLE001 - the caller sorts faults from bugs
+                    outcome = exc
+                if not _retry(outcome, faults, attempt + 1, cfg.retries):
+                    break
+                log.warning("task %s raised %s; running it again", label(item), type(outcome).__name__)
             counts.finished(outcome, 0)
             yield item, outcome
         return
     if mp_context is None and _ray_connected():  # a forked child of a process with Ray's threads can hang
         mp_context = multiprocessing.get_context("spawn")
-    pool = ProcessPoolExecutor(max_workers=min(cfg.workers, max(1, len(items))), mp_context=mp_context,
-                               initializer=initializer, initargs=initargs)
+    yield from _map_pool(fn, items, cfg, faults, initializer, initargs, mp_context, counts, label)
+
+
+def _retry(outcome, faults: tuple, attempts: int, retries: int) -> bool:
+    """Whether a task that ended with ``outcome`` after ``attempts`` runs gets another."""
+    return isinstance(outcome, Exception) and not isinstance(outcome, faults) and attempts <= retries
+
+
+def _map_pool(fn, items: list, cfg: ExecutorConfig, faults, initializer, initargs, mp_context, counts,
+              label) -> Iterator[tuple[Any, Any]]:
+    """The local process pool, at most ``workers`` tasks in flight. A task that raises anything but a
+    fault runs again, up to ``retries`` more times. A worker that dies breaks the pool: a new one is
+    started, and the tasks that were in flight run again one at a time, so the one whose run kills its
+    worker is found and charged (``TaskFailed`` after ``1 + retries`` deaths) and the others are not."""
+    workers = min(cfg.workers, max(1, len(items)))
+    waiting = deque(range(len(items)))  # not started yet (or to run again after an exception)
+    suspects: deque[int] = deque()  # in flight when a pool broke: each runs alone
+    attempts = [0] * len(items)
+    in_flight: dict[Any, int] = {}
+    pool = None
     try:
-        futs = {pool.submit(fn, item): item for item in items}
-        counts.started(min(cfg.workers, len(items)))
-        for fut in as_completed(futs):
-            exc = fut.exception()
-            outcome = exc if exc is not None else fut.result()
-            counts.finished(outcome, min(cfg.workers, len(items) - counts.n_finished - 1))
-            yield futs[fut], outcome
+        while waiting or suspects or in_flight:
+            if pool is None:
+                pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp_context, initializer=initializer,
+                                           initargs=initargs)
+            limit = 1 if suspects else workers
+            while len(in_flight) < limit and (suspects or waiting):
+                i = suspects.popleft() if suspects else waiting.popleft()
+                in_flight[pool.submit(fn, items[i])] = i
+            counts.started(len(in_flight))
+            done, _ = wait(in_flight, return_when=FIRST_COMPLETED)
+            died = []
+            for fut in done:
+                i = in_flight.pop(fut)
+                exc = fut.exception()
+                if isinstance(exc, BrokenProcessPool):
+                    died.append(i)
+                    continue
+                attempts[i] += 1
+                outcome = exc if exc is not None else fut.result()
+                if _retry(outcome, faults, attempts[i], cfg.retries):
+                    log.warning("task %s raised %s; running it again", label(items[i]), type(outcome).__name__)
+                    waiting.appendleft(i)
+                    continue
+                counts.finished(outcome, len(in_flight))
+                yield items[i], outcome
+            if not died:
+                continue
+            died += in_flight.values()  # the rest of the broken pool's tasks
+            in_flight.clear()
+            pool.shutdown(wait=True, cancel_futures=True)
+            pool = None
+            if len(died) > 1:
+                log.warning("a worker process died with %d tasks in flight; running them again one at a time",
+                            len(died))
+                suspects.extend(died)
+                continue
+            i = died[0]  # it ran alone: its own run killed the worker
+            attempts[i] += 1
+            if attempts[i] <= cfg.retries:
+                log.warning("task %s: its worker process died; running it again", label(items[i]))
+                suspects.appendleft(i)
+                continue
+            failed = TaskFailed(f"task {label(items[i])} failed {attempts[i]} time(s): its worker process died")
+            counts.finished(failed, 0)
+            yield items[i], failed
     finally:
-        pool.shutdown(wait=True, cancel_futures=True)
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)
 
 
 def _ray_connected() -> bool:

@@ -1,4 +1,4 @@
-"""``schemas.executor``: the executor options' checks, and on Ray which failures are retried."""
+"""``schemas.executor``: the executor options' checks, and on both executors which failures are retried."""
 
 import json
 import sys
@@ -90,3 +90,52 @@ def test_on_ray_a_crash_or_a_dead_worker_is_retried_and_a_data_fault_is_not(ray_
     assert max(c.running for c in counts) == 2
     initialised = {int(p.name.split("-")[1]) for p in tmp_path.iterdir() if p.name.startswith("init-")}
     assert {got[x][1] for x in (0, 1, 3, 4)} <= initialised  # a second init in a process would have failed
+
+
+def _flaky(x, marks):
+    """A task that leaves one file per attempt in ``marks``; items 2 to 6 fail in their own ways."""
+    import os
+    import signal
+    import tempfile
+    from pathlib import Path
+
+    tempfile.mkstemp(dir=marks, prefix=f"{x}-")
+    attempt = sum(1 for p in Path(marks).iterdir() if p.name.startswith(f"{x}-"))
+    if x == 2:
+        raise ValueError("bad data in item 2")  # a fault: reported, never retried
+    if x == 3 and attempt == 1 or x == 6:
+        raise RuntimeError(f"crash in item {x}")  # a crash: retried
+    if x == 4 and attempt == 1 or x == 5:
+        os.kill(os.getpid(), signal.SIGKILL)  # the worker dies: retried
+    return x * x
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_on_the_local_executor_a_crash_or_a_dead_worker_is_retried_and_a_data_fault_is_not(tmp_path, workers):
+    """Item 5 kills its worker on every run and item 4 on its first: a pool that breaks with two tasks in
+    flight runs them again one at a time, so only the task that kills its worker is charged."""
+    import functools
+    import multiprocessing
+
+    marks = tmp_path / "attempts"
+    marks.mkdir()
+    items = range(7) if workers > 1 else [0, 1, 2, 3, 6]  # in this process a killed task would kill the test
+    counts = []
+    cfg = ExecutorConfig(kind="local", workers=workers, retries=1)
+    got = dict(map_tasks(functools.partial(_flaky, marks=str(marks)), items, cfg, faults=(ValueError,),
+                         mp_context=multiprocessing.get_context("fork"), progress=counts.append))
+    attempts = {x: sum(1 for p in marks.iterdir() if p.name.startswith(f"{x}-")) for x in items}
+    assert [got[x] for x in (0, 1, 3)] == [0, 1, 9]
+    assert type(got[2]) is ValueError and str(got[2]) == "bad data in item 2" and attempts[2] == 1
+    assert isinstance(got[6], RuntimeError) and "crash in item 6" in str(got[6])
+    # a task in flight beside one that kills the pool runs once more than its own failures ask (uncharged)
+    slack = int(workers > 1)
+    assert 2 <= attempts[3] <= 2 + slack and 2 <= attempts[6] <= 2 + slack
+    if workers > 1:
+        assert got[4] == 16 and attempts[4] == 2
+        assert isinstance(got[5], TaskFailed) and "task 5 failed 2 time(s): its worker process died" in str(got[5])
+        assert 2 <= attempts[5] <= 3  # charged for the deaths of its runs alone
+        assert all(attempts[x] <= 2 for x in (0, 1))  # a neighbour of a dying task runs again, never fails
+    assert counts[-1] == TaskCounts(done=len(items) - 2 - (workers > 1), running=0, failed=2 + (workers > 1),
+                                    total=len(items))
+    assert max(c.running for c in counts) == workers
