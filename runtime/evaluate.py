@@ -278,8 +278,9 @@ def _work(cfg: EvalConfig, specimen: str) -> list[dict]:
 
 
 def _work_again(cfg: EvalConfig, specimen: str) -> list[dict]:
-    """:func:`_work` for a task that may be a retry: a trial folder without ``summary.json`` is the one a
-    killed attempt left (:func:`check_unfinished` refused any before the first task), so it is replaced."""
+    """:func:`_work` for a task that may be a retry (either executor): a trial folder without
+    ``summary.json`` is the one a failed or killed attempt left (:func:`check_unfinished` refused any
+    before the first task), so it is replaced."""
     for policy in ("learned", *cfg.baselines):
         folder = Path(cfg.trial_config(specimen, policy).out) / cfg.session_id(specimen, policy)
         if folder.is_dir() and not (folder / SUMMARY).is_file():
@@ -311,7 +312,7 @@ def run_trials(cfg: EvalConfig, bundles, progress=None, live=None, executor: Exe
     if executor.kind == "ray":
         check_unfinished(cfg)
     done: dict[str, list[dict]] = {}
-    task = partial(_work_again if executor.kind == "ray" else _work, cfg)
+    task = partial(_work_again, cfg)  # either executor retries a task (--retries)
     with executor_session(executor):
         for specimen, outcome in map_tasks(task, cfg.specimens, executor, faults=(SuiteError,), initializer=_init_worker,
                                            initargs=(cfg,), mp_context=get_context("spawn"), progress=on_tasks):

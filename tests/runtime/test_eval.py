@@ -1,6 +1,7 @@
 """``runtime eval`` end to end on a tiny rib population, and ``runtime compare``'s unit of replication."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import polars as pl
@@ -183,3 +184,21 @@ def test_an_evaluation_on_ray_is_the_local_one(evaluated, bundles_dir, tmp_path,
         return result
 
     assert comparable(tmp_path) == comparable(out)
+
+
+def test_a_retried_specimen_task_replaces_what_its_failed_attempt_left(tmp_path, monkeypatch):
+    """Either executor runs a crashed task again (--retries): the trial folder a failed attempt left
+    (no summary.json) is removed first, and a finished trial's folder is kept."""
+    from runtime import evaluate
+
+    cfg = EvalConfig(policy="p", observer="o", out=tmp_path, specimens=("rib-a",), baselines=("paper",))
+    left = Path(cfg.trial_config("rib-a", "learned").out) / cfg.session_id("rib-a", "learned")
+    kept = Path(cfg.trial_config("rib-a", "paper").out) / cfg.session_id("rib-a", "paper")
+    for folder in (left, kept):
+        folder.mkdir(parents=True)
+        (folder / "raw.mcap").write_bytes(b"half")
+    (kept / evaluate.SUMMARY).write_text("{}")
+    seen = []
+    monkeypatch.setattr(evaluate, "_work", lambda c, s: seen.append((left.exists(), kept.exists())) or ["ran"])
+    assert evaluate._work_again(cfg, "rib-a") == ["ran"]
+    assert seen == [(False, True)]
