@@ -148,7 +148,7 @@ def run_campaign(cfg: CampaignConfig, on_done: Callable[[str, str], None] | None
     """Record every planned session that is not already complete. Returns session id -> status.
 
     Each burr's chain of sessions is one task of ``executor`` (default: ``cfg.workers`` local processes);
-    ``on_tasks`` sees the tasks done, running and failed. A chain that a Ray worker's death cut short
+    ``on_tasks`` sees the tasks done, running and failed. A chain that a worker's death or a crash cut short
     runs again: its complete sessions are kept, the unfinished one is recorded again."""
     executor = executor or ExecutorConfig(workers=cfg.workers)
     runs = plan(cfg)
