@@ -304,6 +304,8 @@ class SessionRun:
             self.outcome = SessionOutcome(self.folder, self.manifest, self.manifest.status, None, dict(self.lost),
                                           derived)
             log.info("session %s %s: %s", self.manifest.session_id, self.manifest.status, derived)
+        if self.record:
+            self.writer.collected = None  # the messages are in the tables (or the session failed): let them go
         self._detach_log()
         return self.outcome
 
