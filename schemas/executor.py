@@ -198,15 +198,20 @@ def _map_pool(fn, items: list, cfg: ExecutorConfig, faults, initializer, initarg
     suspects: deque[int] = deque()  # in flight when a pool broke: each runs alone
     attempts = [0] * len(items)
     in_flight: dict[Any, int] = {}
+    alone: set[int] = set()  # the suspects taken so far: while one is in flight, nothing runs beside it
     pool = None
     try:
         while waiting or suspects or in_flight:
             if pool is None:
                 pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp_context, initializer=initializer,
                                            initargs=initargs)
-            limit = 1 if suspects else workers
-            while len(in_flight) < limit and (suspects or waiting):
-                i = suspects.popleft() if suspects else waiting.popleft()
+            while ((suspects or waiting) and len(in_flight) < (1 if suspects else workers)
+                   and not alone.intersection(in_flight.values())):
+                if suspects:
+                    i = suspects.popleft()
+                    alone.add(i)
+                else:
+                    i = waiting.popleft()
                 in_flight[pool.submit(fn, items[i])] = i
             counts.started(len(in_flight))
             done, _ = wait(in_flight, return_when=FIRST_COMPLETED)

@@ -31,14 +31,17 @@ def read_topics(path: Path, topics: dict[str, str], stamp: str,
                 label = (labels or {}).get(key, f"[topics] {key}")
                 raise DataError(f"{path}: no topic {topic!r} (the bag has: {', '.join(sorted(have))}); "
                                 f"fix {label} in the mapping")
-        by_topic = {t: k for k, t in topics.items()}
+        by_topic: dict[str, list[str]] = {}  # a topic named under several keys is read once for all of them
+        for key, topic in topics.items():
+            by_topic.setdefault(topic, []).append(key)
         out: dict[str, list] = {k: [] for k in topics}
         conns = [c for c in reader.connections if c.topic in by_topic]
         for conn, t_bag, raw in reader.messages(connections=conns):
             msg = reader.deserialize(raw, conn.msgtype)
             hdr = getattr(msg, "header", None)
             t = t_bag if stamp == "bag" or hdr is None else hdr.stamp.sec * 1_000_000_000 + hdr.stamp.nanosec
-            out[by_topic[conn.topic]].append((int(t), msg))
+            for key in by_topic[conn.topic]:
+                out[key].append((int(t), msg))
         return out
     finally:
         reader.close()
@@ -54,12 +57,8 @@ def read_state_topics(maps: dict[str, StateMap]) -> dict[str, dict[str, list[tup
         topics.update({f"{sec}:{k}": t for k, t in m.topics.items()})
     got: dict[str, list] = {}
     for (file, kind), topics in passes.items():
-        first: dict[str, str] = {}  # a topic named under two keys is read once and handed to both
-        for key, topic in topics.items():
-            first.setdefault(topic, key)
-        labels = {key: "[{}.topics] {}".format(*key.split(":", 1)) for key in first.values()}
-        rows = read_topics(Path(file), {k: t for t, k in first.items()}, kind, labels)
-        got.update({key: rows[first[topic]] for key, topic in topics.items()})
+        labels = {key: "[{}.topics] {}".format(*key.split(":", 1)) for key in topics}
+        got.update(read_topics(Path(file), topics, kind, labels))
     return {sec: {k: got[f"{sec}:{k}"] for k in m.topics} for sec, m in maps.items()}
 
 
