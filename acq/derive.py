@@ -11,6 +11,7 @@ names, then are renamed; they are written side by side in threads (Parquet encod
 from __future__ import annotations
 
 import os
+import threading
 from collections import defaultdict
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -28,6 +29,7 @@ from schemas import tables as S
 from schemas import topics as T
 from schemas.rig import AUDIO_CHANNEL, FORCE_CHANNELS
 
+from .spool import TableSpool, row_group_size
 from .tare import ForceTare, tare_offsets
 
 
@@ -39,6 +41,7 @@ class Derived:
     messages: int
     counts: dict[str, int] = field(default_factory=dict)
     force_tare: dict | None = None  # ``acq.tare.ForceTare.to_dict()`` of the offsets taken off the force table
+    written: list[str] = field(default_factory=list)  # files of the tables a streaming collector wrote (not in ``tables``)
 
 
 def _read_messages(path: Path):
@@ -68,7 +71,14 @@ def _read_messages(path: Path):
 
 class TableCollector:
     """Messages of a session gathered per table, one method per topic: ``add`` each message in the order
-    it is written, then ``result`` builds the tables."""
+    it is written, then ``result`` builds the tables.
+
+    After ``stream_to(folder, ...)`` the three tables that grow with the recording's length (force and
+    audio at the DAQ rate, the IR frames) are written to their Parquet files as their messages arrive
+    (``acq.spool.TableSpool``), so memory stays flat however long a session runs; ``result`` then closes
+    those files and builds the small tables. The files hold the same rows as the tables built at the end.
+    ``add`` and ``stream_to`` may be called from different threads (the session writer's, the session's).
+    """
 
     LEVELS = {1: "debug", 2: "info", 3: "warning", 4: "error", 5: "fatal"}
 
@@ -83,33 +93,87 @@ class TableCollector:
                          T.TOPIC_JOINTS: self.joints, T.TOPIC_JOINTS_CMD: self.joints_cmd, T.TOPIC_TCP: self.tcp,
                          T.TOPIC_TCP_CMD: self.tcp_cmd, T.TOPIC_SPINDLE: self.spindle, T.TOPIC_TRUTH: self.truth_row,
                          T.TOPIC_TRUTH_IR: self.truth_ir, T.TOPIC_EVENTS: self.event}
+        self._lock = threading.Lock()
+        self._stream: _Stream | None = None
 
     def add(self, topic: str, msg, log_time_ns: int) -> None:
         """One message of ``topic`` (a decoded or a freshly built protobuf message) at ``log_time_ns``."""
-        self.messages += 1
-        self.last_t_ns = max(self.last_t_ns, log_time_ns)
-        handler = self.handlers.get(topic)
-        if handler is not None:
-            handler(msg)
+        with self._lock:
+            self.messages += 1
+            self.last_t_ns = max(self.last_t_ns, log_time_ns)
+            handler = self.handlers.get(topic)
+            if handler is not None:
+                handler(msg)
+
+    def stream_to(self, folder: Path, *, daq_t_first_ns: int, audio_scale: float = 1.0) -> None:
+        """Write force, audio and IR into ``folder`` from now on (what was added before goes first).
+
+        ``daq_t_first_ns`` [ns] is the DAQ's first sample time and ``audio_scale`` [Pa per code] the
+        microphone's, as ``result`` would be given them; both must be known before the first block."""
+        with self._lock:
+            if self._stream is not None:
+                raise ValueError("the collector already streams its tables")
+            self._stream = _Stream(Path(folder), int(daq_t_first_ns), float(audio_scale))
+            blocks, self.force_blocks = self.force_blocks, []
+            for b in blocks:
+                self._stream.force(b)
+            blocks, self.audio_blocks = self.audio_blocks, []
+            for b in blocks:
+                self._stream.audio(b)
+            rows, self.ir_rows = self.ir_rows, []
+            for r in rows:
+                self._stream.ir(r)
 
     def result(self, *, daq_t_first_ns: int | None = None, audio_scale: float = 1.0,
                truncated: bool = False) -> Derived:
-        """Every table of the messages added so far (see ``derive_tables`` for the arguments)."""
-        tables = self.tables(daq_t_first_ns, audio_scale)
+        """Every table of the messages added so far (see ``derive_tables`` for the arguments); when
+        streaming, the streamed files are closed and named in ``Derived.written``."""
+        with self._lock:
+            written: dict[str, int] = {}
+            if self._stream is not None:
+                st = self._stream
+                if daq_t_first_ns is not None and int(daq_t_first_ns) != st.t_first_ns:
+                    st.abort()
+                    raise ValueError(f"streamed with the DAQ's first sample at {st.t_first_ns} ns, "
+                                     f"finished with {daq_t_first_ns} ns")
+                written, self.force_tare = st.close(), st.tare_dict()
+                tables = self._small_tables()
+            else:
+                tables = self.tables(daq_t_first_ns, audio_scale)
+        counts = {**written, **{k: v.num_rows for k, v in tables.items()}}
+        order = {k: i for i, k in enumerate(("force", "audio", "ir"))}
+        counts = dict(sorted(counts.items(), key=lambda kv: order.get(kv[0], len(order))))
         return Derived(tables=tables, last_t_ns=self.last_t_ns, truncated=truncated, messages=self.messages,
-                       counts={k: v.num_rows for k, v in tables.items()}, force_tare=self.force_tare)
+                       counts=counts, force_tare=self.force_tare, written=[f"{k}.parquet" for k in written])
+
+    def discard(self) -> None:
+        """Remove the streamed tables' temporary files (a session that failed: ``acq recover`` redoes them)."""
+        with self._lock:
+            if self._stream is not None:
+                self._stream.abort()
 
     def force(self, msg) -> None:
         codes = np.frombuffer(msg.data, dtype="<i2").reshape(-1, len(msg.channels))
-        self.force_blocks.append((int(msg.first_index), T.stamp_ns(msg.timestamp), msg.sample_rate,
-                                  list(msg.channels), np.asarray(msg.scale), codes))
+        block = (int(msg.first_index), T.stamp_ns(msg.timestamp), msg.sample_rate, list(msg.channels),
+                 np.asarray(msg.scale), codes)
+        if self._stream is not None:
+            self._stream.force(block)
+        else:
+            self.force_blocks.append(block)
 
     def audio(self, msg) -> None:
-        self.audio_blocks.append((T.stamp_ns(msg.timestamp), msg.sample_rate, np.frombuffer(msg.data, "<i2")))
+        block = (T.stamp_ns(msg.timestamp), msg.sample_rate, np.frombuffer(msg.data, "<i2"))
+        if self._stream is not None:
+            self._stream.audio(block)
+        else:
+            self.audio_blocks.append(block)
 
     def ir(self, msg) -> None:
-        self.ir_rows.append((T.stamp_ns(msg.timestamp), int(msg.frame_id.split(":")[-1]), msg.width, msg.height,
-                             msg.data))
+        row = (T.stamp_ns(msg.timestamp), int(msg.frame_id.split(":")[-1]), msg.width, msg.height, msg.data)
+        if self._stream is not None:
+            self._stream.ir(row)
+        else:
+            self.ir_rows.append(row)
 
     def joints(self, msg) -> None:
         self.rob["q"].append([j.position for j in msg.joints])
@@ -153,9 +217,12 @@ class TableCollector:
         out["audio"] = _audio_table(self.audio_blocks, self.force_blocks, daq_t_first_ns, audio_scale)
         out["ir"] = pa.Table.from_arrays(
             [pa.array([r[i] for r in self.ir_rows], type=f.type) for i, f in enumerate(S.IR)], schema=S.IR)
-        out["robot"] = _robot_table(self.rob)
-        out["spindle"] = pa.Table.from_pydict({k: self.spin[k] for k in S.SPINDLE.names}, schema=S.SPINDLE)
-        out["events"] = pa.Table.from_pydict({k: self.events[k] for k in S.EVENTS.names}, schema=S.EVENTS)
+        return {**out, **self._small_tables()}
+
+    def _small_tables(self) -> dict[str, pa.Table]:
+        out = {"robot": _robot_table(self.rob),
+               "spindle": pa.Table.from_pydict({k: self.spin[k] for k in S.SPINDLE.names}, schema=S.SPINDLE),
+               "events": pa.Table.from_pydict({k: self.events[k] for k in S.EVENTS.names}, schema=S.EVENTS)}
         if self.truth["t_ns"]:
             out["truth"] = pa.Table.from_pydict({k: self.truth[k] for k in S.TRUTH.names}, schema=S.TRUTH)
         if self.tir["t_ns"]:
@@ -163,18 +230,80 @@ class TableCollector:
         return out
 
 
-def derive_tables(mcap_path: Path, *, daq_t_first_ns: int | None = None, audio_scale: float = 1.0) -> Derived:
+class _Stream:
+    """The force, audio and IR spools of a streaming collector. Force blocks wait until the tare window
+    is covered (``acq.tare``), then every block is tared and written as it comes."""
+
+    def __init__(self, folder: Path, t_first_ns: int, audio_scale: float) -> None:
+        self.t_first_ns, self.audio_scale = t_first_ns, audio_scale
+        self.spools = {name: TableSpool(folder / f"{name}.parquet", schema, row_group_size(name))
+                       for name, schema in (("force", S.FORCE), ("audio", S.AUDIO), ("ir", S.IR))}
+        self.tare: ForceTare | None = None
+        self.head: tuple | None = None  # (fs, names, scale) of the first force block
+        self.waiting: list = []  # force blocks before the tare is known
+
+    def force(self, block) -> None:
+        first, _, fs, names, scale, codes = block
+        if self.tare is None:
+            self.head = (fs, names, scale)
+            self.tare = ForceTare(names, scale, fs)
+        if self.waiting is not None:
+            self.waiting.append(block)
+            self.tare.add(first, codes)
+            if self.tare.offsets is None and first + len(codes) < self.tare.window_samples:
+                return
+            blocks, self.waiting = self.waiting, None
+        else:
+            blocks = [block]
+        self.spools["force"].append(_force_columns(blocks, self.head, self.t_first_ns, self.tare.offsets))
+
+    def audio(self, block) -> None:
+        self.spools["audio"].append(_audio_columns([block], self.t_first_ns, self.audio_scale))
+
+    def ir(self, row) -> None:
+        self.spools["ir"].append({f.name: [v] for f, v in zip(S.IR, row)})
+
+    def close(self) -> dict[str, int]:
+        if self.waiting:  # the session ended inside the tare window: no tare, force as recorded
+            self.spools["force"].append(_force_columns(self.waiting, self.head, self.t_first_ns, None))
+        self.waiting = None
+        try:
+            for spool in self.spools.values():
+                spool.close()
+            return {name: spool.rows for name, spool in self.spools.items()}
+        except BaseException:
+            self.abort()
+            raise
+
+    def tare_dict(self) -> dict | None:
+        return None if self.tare is None else self.tare.to_dict()
+
+    def abort(self) -> None:
+        for spool in self.spools.values():
+            spool.abort()
+
+
+def derive_tables(mcap_path: Path, *, daq_t_first_ns: int | None = None, audio_scale: float = 1.0,
+                  out: Path | None = None) -> Derived:
     """Read ``raw.mcap`` and build every table (see ``schemas.tables``).
 
     ``audio_scale`` [Pa per code] converts the pcm-s16 microphone codes (the manifest's audio channel).
+    With ``out`` (a folder) and ``daq_t_first_ns`` known, force, audio and IR are written there as they
+    are read (``TableCollector.stream_to``) and named in ``Derived.written``; the rest is returned.
     """
     got = TableCollector()
+    if out is not None and daq_t_first_ns is not None:
+        got.stream_to(out, daq_t_first_ns=daq_t_first_ns, audio_scale=audio_scale)
     truncated = False
-    for topic, msg, log_time in _read_messages(Path(mcap_path)):
-        if topic == "__truncated__":
-            truncated = True
-            break
-        got.add(topic, msg, log_time)
+    try:
+        for topic, msg, log_time in _read_messages(Path(mcap_path)):
+            if topic == "__truncated__":
+                truncated = True
+                break
+            got.add(topic, msg, log_time)
+    except BaseException:
+        got.discard()
+        raise
     return got.result(daq_t_first_ns=daq_t_first_ns, audio_scale=audio_scale, truncated=truncated)
 
 
@@ -190,17 +319,25 @@ def _force_table(blocks, daq_t_first_ns) -> tuple[pa.Table, dict | None]:
     if not blocks:
         return S.FORCE.empty_table(), None
     t_first = _t_first(blocks, daq_t_first_ns)
-    fs = blocks[0][2]
-    names = blocks[0][3]
-    scale = blocks[0][4]
+    fs, names, scale = head = blocks[0][2:5]
     idx = np.concatenate([first + np.arange(len(c), dtype=np.int64) for first, _, _, _, _, c in blocks])
     codes = np.concatenate([c for *_, c in blocks])
     tare = ForceTare(names, scale, fs)
     early = idx < int(round(tare.window_s * fs))  # only the tare window is needed in float64
     tare.offsets = tare_offsets(idx[early], codes[early].astype(np.float64) * np.asarray(scale, dtype=np.float64), fs,
                                 tare.window_s)
-    scale32 = scale.astype(np.float32)
-    offsets32 = None if tare.offsets is None else tare.offsets.astype(np.float32)
+    del idx, codes
+    return pa.Table.from_pydict(_force_columns(blocks, head, t_first, tare.offsets), schema=S.FORCE), tare.to_dict()
+
+
+def _force_columns(blocks, head, t_first: int, offsets) -> dict[str, np.ndarray]:
+    """Columns of the force table for ``blocks``: time [ns] and the six channels [N, N m], less the tare
+    ``offsets`` (None: as recorded); ``head`` is (fs, names, scale) of the session's first block."""
+    fs, names, scale = head
+    idx = np.concatenate([first + np.arange(len(c), dtype=np.int64) for first, _, _, _, _, c in blocks])
+    codes = blocks[0][5] if len(blocks) == 1 else np.concatenate([c for *_, c in blocks])
+    scale32 = np.asarray(scale).astype(np.float32)
+    offsets32 = None if offsets is None else offsets.astype(np.float32)
     cols = {"t_ns": t_first + np.round(idx * (1e9 / fs)).astype(np.int64)}
     del idx
     for ch in FORCE_CHANNELS:  # one channel at a time: no (n, 6) float copy beside the codes
@@ -209,19 +346,24 @@ def _force_table(blocks, daq_t_first_ns) -> tuple[pa.Table, dict | None]:
         if offsets32 is not None:
             v -= offsets32[k]
         cols[ch] = v
-    return pa.Table.from_pydict(cols, schema=S.FORCE), tare.to_dict()
+    return cols
 
 
 def _audio_table(blocks, force_blocks, daq_t_first_ns, scale) -> pa.Table:
     if not blocks:
         return S.AUDIO.empty_table()
     t_first = _t_first(force_blocks, daq_t_first_ns) if force_blocks else blocks[0][0]
+    return pa.Table.from_pydict(_audio_columns(blocks, t_first, scale), schema=S.AUDIO)
+
+
+def _audio_columns(blocks, t_first: int, scale: float) -> dict[str, np.ndarray]:
+    """Columns of the audio table for ``blocks``: time [ns] and sound pressure [Pa]."""
     fs = blocks[0][1]
     idx = np.concatenate([round((ts - t_first) * fs / 1e9) + np.arange(len(c), dtype=np.int64)
                           for ts, _, c in blocks])
     codes = np.concatenate([c for *_, c in blocks])
-    return pa.Table.from_pydict({"t_ns": t_first + np.round(idx * (1e9 / fs)).astype(np.int64),
-                                 "p": codes.astype(np.float32) * np.float32(scale)}, schema=S.AUDIO)
+    return {"t_ns": t_first + np.round(idx * (1e9 / fs)).astype(np.int64),
+            "p": codes.astype(np.float32) * np.float32(scale)}
 
 
 def _robot_table(rob) -> pa.Table:
@@ -250,8 +392,7 @@ def write_tables(folder: Path, tables: dict[str, pa.Table], *, threads: int = 3)
     def write(name: str, table: pa.Table) -> str:
         final = Path(folder) / f"{name}.parquet"
         tmp = final.with_name(f".{final.name}.tmp-{os.getpid()}")
-        row_group = 64 if name == "ir" else 1 << 20
-        pq.write_table(table, tmp, compression="zstd", row_group_size=row_group)
+        pq.write_table(table, tmp, compression="zstd", row_group_size=row_group_size(name))
         os.replace(tmp, final)
         return final.name
 

@@ -122,6 +122,8 @@ def recover_session(path: Path) -> RecordResult:
     kept, lost_bytes = rewrite_mcap(partial, path / MCAP_NAME)
     manifest.notes.append(f"recovered from status {manifest.status!r}: {kept} messages kept, "
                           f"{lost_bytes} bytes of an unfinished tail dropped (original kept as {partial.name})")
+    for stale in path.glob(".*.parquet.tmp-*"):  # tables a killed recorder was streaming: derived anew
+        stale.unlink()
     counts = finalise_session(path, manifest, status="recovered")
     return RecordResult(path, manifest, derived_counts=counts)
 

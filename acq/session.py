@@ -179,6 +179,9 @@ class SessionRun:
             raise DeviceStartError(str(exc)) from None
         self.manifest.devices["daq"]["t_first_ns"] = self.rig.daq.t_first_ns
         self.manifest.save(self.folder)
+        if self.record:  # the long tables go to their files as they are written
+            self.writer.collected.stream_to(self.folder, daq_t_first_ns=self.rig.daq.t_first_ns,
+                                            audio_scale=audio_scale(self.manifest.devices))
         if self.live is not None:
             self.live.attach(self.layout, self.rig.daq.fs_hz, self.rig.daq.t_first_ns)
 
@@ -292,6 +295,8 @@ class SessionRun:
             self.live_drops = self.live.detach()
             notes.append(f"live view: {self.live_drops} messages dropped (live_drops)")
         if error is not None:
+            if self.record:
+                self.writer.collected.discard()  # acq recover derives the tables from raw.mcap
             self.outcome = self._failed(error, t_stop)
         else:
             status = "incomplete" if stopped_early or self.lost or self.faults else "complete"
@@ -360,8 +365,9 @@ def finalise_session(folder: Path, manifest: Manifest, *, status: str, stop_ns: 
     """Derive the tables (from ``collected``, the writer's collector, or else by reading ``raw.mcap``),
     hash every file, and save the manifest with ``status``. Returns the derived row counts per table."""
     kw = {"daq_t_first_ns": manifest.devices["daq"].get("t_first_ns"), "audio_scale": audio_scale(manifest.devices)}
-    derived = collected.result(**kw) if collected is not None else derive_tables(folder / MCAP_NAME, **kw)
-    names = write_tables(folder, derived.tables)
+    derived = (collected.result(**kw) if collected is not None
+               else derive_tables(folder / MCAP_NAME, out=folder, **kw))
+    names = derived.written + write_tables(folder, derived.tables)
     manifest.status = status
     if derived.force_tare is not None:
         manifest.devices["daq"]["tare"] = derived.force_tare

@@ -71,6 +71,11 @@ class ForceTare:
         self._codes: list[np.ndarray] = []
         self._need = int(round(window_s * fs_hz))
 
+    @property
+    def window_samples(self) -> int:
+        """Samples in the tare window (the first ``window_s`` of the session)."""
+        return self._need
+
     def add(self, first_index: int, codes: np.ndarray) -> bool:
         """Take a block (n, c) of codes starting at sample ``first_index``; True when this block completed
         the tare (``offsets`` is then set)."""

@@ -21,6 +21,7 @@ from schemas import SOFTWARE_VERSION, Manifest, sha256_file
 from schemas.errors import DataError, UsageError
 from schemas.rig import AUDIO_CHANNEL, IR_HEIGHT, IR_KELVIN_SCALE, IR_WIDTH
 
+from ..derive import audio_scale
 from ..devices.base import RobotBlock, ThermalFrame
 from ..session import MCAP_NAME, finalise_session
 from ..writer import McapSessionWriter, WriterError
@@ -82,19 +83,24 @@ def write_session(folder: Path, m: Mapping, src: Sources, sid: str, block_s: flo
     t0 = daq.t_first_ns
     t_stop = int(daq.sample_t_ns(np.array([daq.n_samples]))[0])
     writer = McapSessionWriter(folder / MCAP_NAME, threaded=False, collect=True)
-    # the sources' SHA-256 on the second core while the streams are written (hashlib releases the GIL)
-    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="sha256") as pool:
-        hashes = pool.submit(source_files, m)
-        try:
-            with writer:
-                writer.add_event(t0, "start", {"session_id": sid, "source": "acq import"})
-                for t, detail in action_events(m, t0):
-                    writer.add_event(t, "action", detail)
-                write_streams(writer, src, max(1, int(block_s * daq.fs_hz)))
-                writer.add_event(t_stop, "stop", {"stopped_early": False, "lost": [], "faults": []})
-        except WriterError as exc:
-            raise DataError(f"writing {folder / MCAP_NAME} failed: {exc}") from None
-        manifest = build_manifest(m, src, sid, t0, t_stop, hashes.result())
+    writer.collected.stream_to(folder, daq_t_first_ns=t0, audio_scale=audio_scale(devices(m, src)))
+    try:
+        # the sources' SHA-256 on the second core while the streams are written (hashlib releases the GIL)
+        with ThreadPoolExecutor(max_workers=1, thread_name_prefix="sha256") as pool:
+            hashes = pool.submit(source_files, m)
+            try:
+                with writer:
+                    writer.add_event(t0, "start", {"session_id": sid, "source": "acq import"})
+                    for t, detail in action_events(m, t0):
+                        writer.add_event(t, "action", detail)
+                    write_streams(writer, src, max(1, int(block_s * daq.fs_hz)))
+                    writer.add_event(t_stop, "stop", {"stopped_early": False, "lost": [], "faults": []})
+            except WriterError as exc:
+                raise DataError(f"writing {folder / MCAP_NAME} failed: {exc}") from None
+            manifest = build_manifest(m, src, sid, t0, t_stop, hashes.result())
+    except BaseException:
+        writer.collected.discard()  # the caller removes the folder; the table threads stop here
+        raise
     finalise_session(folder, manifest, status="imported", stop_ns=t_stop, collected=writer.collected)
     return manifest
 

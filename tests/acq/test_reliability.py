@@ -43,6 +43,7 @@ def test_sigkill_then_recover_keeps_all_but_the_last_second(tmp_path):
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     assert load_manifest(folder).status == "recording"
+    assert list(folder.glob(".force.parquet.tmp-*"))  # the recorder was streaming its force table
     r = run_acq("recover", folder)
     assert r.returncode == 0, r.stderr
     m = load_manifest(folder)
@@ -52,6 +53,7 @@ def test_sigkill_then_recover_keeps_all_but_the_last_second(tmp_path):
     assert force_t[-1] >= kill_ns - 1.2e9, f"lost {(kill_ns - force_t[-1]) / 1e9:.2f} s"
     assert np.all(np.diff(force_t) > 0)
     assert (folder / "raw.partial.mcap").exists()  # what the recorder wrote is kept untouched
+    assert not list(folder.glob(".*.tmp-*"))  # no table the killed recorder left half-written
     r = run_acq("check", folder)
     assert r.returncode == 0, r.stderr + r.stdout
     s = open_session(folder)
