@@ -162,7 +162,8 @@ class DecisionLoop:
 
     def _decision(self, t_ns: int, dT_hat: float, f: float, s: float, p: tuple, a: tuple) -> Decision:
         """A valid decision with the observer's upper bound and OOD score and the thermal bound."""
-        hi = self.observer.upper_latest(self.history(), dT_hat) if hasattr(self.observer, "upper_latest") else None
+        hi = (self.observer.upper_latest(self.history(), dT_hat, self.dT_bound)
+              if hasattr(self.observer, "upper_latest") else None)
         return Decision(t_ns=t_ns, dT_hat=dT_hat, f_rms=f, s_ent=s, p=p, action=a, dT_bound=self.dT_bound,
                         dT_hi=None if hi is None else hi[0], ood=None if hi is None else hi[1],
                         dT_groove=self._bound.groove_c if self._bound is not None and self._bound.has_groove else None)

@@ -60,10 +60,14 @@ def main():
 @click.option("--history", type=click.IntRange(min=1), default=40, show_default=True,
               help="History H in windows (40 x 50 ms = 2 s).")
 @click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--bound-disagreement/--no-bound-disagreement", default=True, show_default=True,
+              help="Widen dT_hi where the thermal bound (less its margin) reads hotter than the network "
+                   "(docs/runtime.md, \"The observer's upper bound\").")
 @_DEVICE
 @click.option("--overwrite", is_flag=True, help="Replace an existing bundle.")
 @cache_option
-def observer(dataset, out, holdout_specimen, modality, ablation, epochs, history, seed, device, overwrite, cache):
+def observer(dataset, out, holdout_specimen, modality, ablation, epochs, history, seed, bound_disagreement, device,
+             overwrite, cache):
     """Fit the CNN-LSTM observer on DATASET and write a bundle with report.
 
     DATASET and --out may be URLs (s3://, gs://, abfs://, file://; docs/scale.md, "Object storage").
@@ -85,7 +89,8 @@ def observer(dataset, out, holdout_specimen, modality, ablation, epochs, history
             target = local_out / mod if ablation else local_out
             cfg = ObserverConfig(dataset=str(local_ds), out=str(target), modality=mod,
                                  holdout_specimen=holdout_specimen, epochs=epochs, history=history,
-                                 seed=seed, device=device, overwrite=overwrite)
+                                 seed=seed, device=device, overwrite=overwrite,
+                                 bound_disagreement=bound_disagreement)
             with _progress(f"observer ({mod}) epoch", epochs,
                            lambda e: f"train {e['train_loss']:.4f} val {e['val_loss']:.4f}") as upd:
                 results[mod] = run(cfg, progress=upd)

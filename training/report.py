@@ -33,13 +33,18 @@ def upper_bound_lines(ub: dict | None) -> list[str]:
     """Markdown lines on the observer's conformal upper bound dT_hi (``metrics.json: upper_bound``)."""
     if not ub or "q_c" not in ub:
         return [f"- upper bound dT_hi: not calibrated ({(ub or {}).get('error', 'no figures')})"]
-    out = [f"- upper bound dT_hi = dT_hat + {ub['q_c']:.2f} C x w(OOD score), split-conformal at alpha "
+    q = f"{ub['q_c']:.2f} C"
+    form = (f"max(dT_hat + {q} x w(OOD score), thermal bound - its margin + {q})" if ub.get("physics")
+            else f"dT_hat + {q} x w(OOD score)")
+    out = [f"- upper bound dT_hi = {form}, split-conformal at alpha "
            f"{ub['alpha']:g} on the {ub['calibration']} ({ub['n_cal']} labels)"]
     rows = [(name, sp) for name, sp in ub.get("splits", {}).items()]
     rows += [(f"held-out {spec}", sp) for spec, sp in ub.get("holdout_specimens", {}).items()]
     for name, sp in rows:
         out.append(f"  - {name}: coverage {sp['coverage']:.3f}, mean width {sp['width_mean_c']:.2f} C, mean OOD score "
-                   f"{sp['ood_score_mean']:.2f} ({sp['ood_share_outside']:.1%} of windows outside the support)")
+                   f"{sp['ood_score_mean']:.2f} ({sp['ood_share_outside']:.1%} of windows outside the support)"
+                   + (f"; the thermal bound hotter on {sp['disagreement_share']:.1%}, by {sp['disagreement_mean_c']:.2f} C "
+                      "on average" if "disagreement_share" in sp else ""))
     return out
 
 

@@ -110,3 +110,68 @@ def test_two_held_out_specimens_each_calibrate_the_bound(synth_dataset, tiny_obs
     from training.errors import UsageError
     with pytest.raises(UsageError, match="names no specimen"):
         ObserverConfig("d", "o", holdout_specimen=" , ")
+
+
+def test_the_physics_disagreement_widens_the_bound_where_the_network_reads_low():
+    """Calibration windows where the physics model mostly agrees, use windows of a shifted domain where
+    the network reads low by about as much as the physics model says: only the bound with the physics
+    branch keeps the coverage."""
+    rng = np.random.default_rng(5)
+    ood = fit_ood(rng.standard_normal((200, 3, 2)))
+    n = 4000
+    d_cal = rng.exponential(0.5, n)  # disagreement [C] on the calibration specimen: small
+    r_cal = d_cal + rng.normal(0.0, 1.0, n)  # the network's error follows it, plus noise
+    d_new = rng.uniform(4.0, 10.0, n)  # the new domain: the physics model reads much hotter
+    r_new = d_new + rng.normal(0.0, 1.0, n)
+    z = np.zeros(n)
+    plain = calibrate(r_cal, z, z, ood, alpha=0.01)
+    with_d = calibrate(r_cal, z, z, ood, alpha=0.01, disagreement_c=d_cal)
+    assert with_d.physics and not plain.physics
+    assert coverage(r_cal, with_d.upper(z, z, d_cal)) >= 0.99
+    assert coverage(r_new, plain.upper(z, z)) < 0.5
+    assert coverage(r_new, with_d.upper(z, z, d_new)) >= 0.98  # 0.99 up to the draw of 4000
+    assert with_d.q_c < plain.q_c  # the disagreement explains part of the calibration error
+    # dT_hi = dT_hat + max(q w(s), d + q) exactly; no (or a negative) disagreement adds nothing
+    q = with_d.q_c
+    assert with_d.width(0.0, 6.0) == pytest.approx(q + 6.0)
+    assert with_d.width(2.0, 6.0) == pytest.approx(max(2 * q, q + 6.0))  # the OOD widening: network branch only
+    assert with_d.width(2.0, 0.5) == pytest.approx(max(2 * q, q + 0.5))
+    assert with_d.width(0.0, -3.0) == with_d.width(0.0, None) == q
+    # the score: covered exactly when one branch covers
+    hi = with_d.upper(z, z, d_cal)
+    assert np.array_equal(r_cal <= hi, (r_cal <= q) | (r_cal - d_cal <= q))
+    assert plain.width(0.0, 6.0) == plain.q_c  # a bound calibrated without it ignores it
+    same = calibrate(r_cal, z, z, ood, alpha=0.01, disagreement_c=z)
+    assert same.q_c == plain.q_c
+    with pytest.raises(ValueError, match="one entry per residual"):
+        calibrate(r_cal, z, z, ood, disagreement_c=d_cal[:10])
+
+
+def test_the_physics_flag_round_trips_and_old_bundles_have_it_off():
+    rng = np.random.default_rng(6)
+    ood = fit_ood(rng.standard_normal((50, 3, 2)))
+    ub = UpperBound(q_c=2.0, ood=ood, physics=True)
+    assert UpperBound.from_dict(ub.to_dict()) == ub
+    old = ub.to_dict()
+    del old["physics"]
+    assert UpperBound.from_dict(old).physics is False
+    assert UpperBound.from_dict(old).width(0.0, 10.0) == 2.0
+
+
+def test_the_bundle_widens_dT_hi_by_the_thermal_bounds_disagreement(trained_observer, synth_dataset):
+    from training.dataset import load_dataset
+    from training.observer.infer import load_observer
+
+    path, metrics = trained_observer
+    obs = load_observer(path)
+    ub, tb = obs.upper_bound, obs.thermal_bound
+    assert ub.physics and metrics["upper_bound"]["physics"]
+    assert 0.0 <= metrics["upper_bound"]["splits"]["holdout"]["disagreement_share"] <= 1.0
+    ds = load_dataset(synth_dataset)
+    rows = ds.frame.filter(ds.frame["session_id"] == ds.sessions[0]).select(obs.input_columns).to_numpy()[:30]
+    dT_hat = obs.predict_latest(rows)
+    plain, score = obs.upper_latest(rows, dT_hat)
+    hot, _ = obs.upper_latest(rows, dT_hat, dT_bound=dT_hat + tb.margin_c + 3.0)  # physics reads 3 C hotter
+    cool, _ = obs.upper_latest(rows, dT_hat, dT_bound=dT_hat + tb.margin_c - 1.0)  # within its margin
+    assert cool == plain
+    assert hot - plain == pytest.approx(3.0)

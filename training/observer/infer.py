@@ -15,7 +15,7 @@ from training.lean import LeanObserverNet, check_close
 from training.observer.force_model import ForceModel
 from training.observer.model import ObserverNet
 from training.observer.thermal_bound import ThermalBound
-from training.observer.uncertainty import UpperBound
+from training.observer.uncertainty import UpperBound, disagreement
 
 
 def build_net(cfg: dict, n_inputs: int) -> ObserverNet:
@@ -130,14 +130,20 @@ class Observer:
         y = self._lean(self.normalise(pad_history(h, self.history)))
         return y * self._t_std + self._t_mean
 
-    def upper_latest(self, history: np.ndarray, dT_hat: float) -> tuple[float, float] | None:
+    def upper_latest(self, history: np.ndarray, dT_hat: float,
+                     dT_bound: float | None = None) -> tuple[float, float] | None:
         """(dT_hi [C], OOD score) of the newest row of a live history (as ``predict_latest``), or None
-        when the bundle has no upper bound."""
-        if self.upper_bound is None:
+        when the bundle has no upper bound. ``dT_bound`` [C]: the thermal bound at the same window (with
+        its runtime terms), for a bound calibrated with the physics model's disagreement."""
+        ub = self.upper_bound
+        if ub is None:
             return None
         window = self.normalise(pad_history(np.asarray(history, dtype=np.float64), self.history))[None]
-        score = float(self.upper_bound.ood.score(window)[0])
-        return float(self.upper_bound.upper(dT_hat, score)), score
+        score = float(ub.ood.score(window)[0])
+        d = None
+        if ub.physics and dT_bound is not None and self.thermal_bound is not None:
+            d = float(disagreement(dT_hat, dT_bound, self.thermal_bound.margin_c))
+        return float(ub.upper(dT_hat, score, d)), score
 
 
 def load_observer(path: str | Path, expected_spec_hash: str | None = None) -> Observer:

@@ -20,7 +20,7 @@ from training.metrics import regression_metrics
 from training.observer.force_model import fit_force_model
 from training.observer.infer import Observer, build_net
 from training.observer.thermal_bound import ThermalBound, fit_thermal_bound
-from training.observer.uncertainty import calibrate, coverage, fit_ood
+from training.observer.uncertainty import calibrate, coverage, disagreement, fit_ood
 from training.scoped import deterministic_torch, seeded_torch, torch_threads
 
 
@@ -60,6 +60,7 @@ class ObserverConfig:
     upper_alpha: float = 0.01
     ood_gain: float = 1.0
     ood_cap: float = 2.0
+    bound_disagreement: bool = True  # dT_hi widens where the thermal bound reads hotter than the network
 
     @property
     def holdout_specimens(self) -> tuple[str, ...]:
@@ -135,35 +136,69 @@ def _bound_runs(ds: Dataset, sessions: list[str]):
                g["dT_label"].cast(float).fill_null(np.nan).to_numpy(), g["label_ok"].to_numpy())
 
 
-def _upper_bound(config: ObserverConfig, cut: dict, p_test, p_hold, spec_of: dict[str, str]):
+def _bound_windows(ds: Dataset, split: _Split, bound: ThermalBound) -> np.ndarray:
+    """The thermal bound [C] at each window of ``split``, run causally over each session in time order."""
+    out = np.full(len(split.session), np.nan)
+    f = ds.frame.filter(ds.frame["session_id"].is_in(list(dict.fromkeys(split.session.tolist()))))
+    for (sid,), g in f.group_by(["session_id"], maintain_order=True):
+        idx = np.flatnonzero(split.session == sid)
+        order = np.argsort(split.t_ns[idx], kind="stable")
+        g = g.sort("t_ns")
+        if len(g) != len(idx) or not np.array_equal(g["t_ns"].to_numpy(), split.t_ns[idx][order]):
+            raise DataError(f"session {sid}: the bound's rows do not match the observer's windows")
+        out[idx[order]] = bound.predict(g["f_rms"].to_numpy(), g["n"].to_numpy(), g["v_f"].to_numpy())
+    return out
+
+
+def _upper_bound(config: ObserverConfig, cut: dict, p_test, p_hold, spec_of: dict[str, str],
+                 bound_of: Callable[[_Split], np.ndarray] | None = None, margin_c: float | None = None):
     """The conformal upper bound (``training.observer.uncertainty``), calibrated on the held-out specimens
     (each its own quantile, the largest kept; else the test sessions), and its figures: coverage and mean
     width per split and per held-out specimen, mean OOD score per split. (None, {"error": ...}) when there
-    are too few labels to calibrate."""
+    are too few labels to calibrate. ``bound_of`` (the thermal bound per window of a split) and the
+    bound's ``margin_c`` [C] add the physics model's disagreement to the width (``config.bound_disagreement``)."""
     ood = fit_ood(cut["train"].x, seed=config.seed)
     use_holdout = p_hold is not None
     cal, pred = (cut["holdout"], p_hold) if use_holdout else (cut["test"], p_test)
     if pred is None:
         return None, {"error": "no labelled held-out or test windows to calibrate on"}
+    use_d = bound_of is not None and margin_c is not None
+
+    bounds: dict[int, np.ndarray] = {}
+
+    def dis(sp, p):
+        if not use_d:
+            return None
+        if id(sp) not in bounds:
+            bounds[id(sp)] = bound_of(sp)
+        return disagreement(p, bounds[id(sp)], margin_c)
+
     held = config.holdout_specimens
     name = (f"held-out specimen{'s' if len(held) > 1 else ''} {', '.join(held)}" if use_holdout
             else "test sessions (known specimens)")
     ok = cal.ok
     spec = np.asarray([spec_of[s] for s in cal.session]) if use_holdout else None  # per calibration window
     groups = spec[ok] if use_holdout else None
+    d_cal = dis(cal, pred)
     try:
         ub = calibrate(cal.truth[ok], pred[ok], ood.score(cal.x[ok]), ood, config.upper_alpha, config.ood_gain, name,
-                       config.ood_cap, groups=groups)
+                       config.ood_cap, groups=groups, disagreement_c=None if d_cal is None else d_cal[ok])
     except ValueError as exc:
         return None, {"error": str(exc)}
     out = {"calibration": name, "alpha": ub.alpha, "q_c": ub.q_c, "ood_gain": ub.ood_gain, "n_cal": ub.n_cal,
-           "ood_d_ref": ood.d_ref, "splits": {}}
+           "ood_d_ref": ood.d_ref, "physics": ub.physics, "splits": {}}
 
     def figures(sp, p, keep):
         score = ood.score(sp.x[keep])
-        return {"coverage": coverage(sp.truth[keep], ub.upper(p[keep], score)),
-                "width_mean_c": float(ub.width(score).mean()), "ood_score_mean": float(score.mean()),
-                "ood_share_outside": float((score > 1).mean()), "n": int(keep.sum())}
+        d = dis(sp, p)
+        d = None if d is None else d[keep]
+        fig = {"coverage": coverage(sp.truth[keep], ub.upper(p[keep], score, d)),
+               "width_mean_c": float(ub.width(score, d).mean()), "ood_score_mean": float(score.mean()),
+               "ood_share_outside": float((score > 1).mean()), "n": int(keep.sum())}
+        if d is not None:  # how much of the width the physics model's disagreement gave
+            fig["disagreement_mean_c"] = float(d.mean())
+            fig["disagreement_share"] = float((d > 0).mean())
+        return fig
 
     for split_name, sp, p in (("test", cut["test"], p_test), ("holdout", cut["holdout"], p_hold)):
         if p is None or sp is None or not sp.ok.any():
@@ -327,7 +362,8 @@ def _write_observer(config: ObserverConfig, ds: Dataset, cols: list[str], norm: 
     m_test, p_test = _predictions(obs, cut["test"])
     m_hold, p_hold = _predictions(obs, cut["holdout"])
     holdout = splits["holdout"]
-    upper, upper_metrics = _upper_bound(config, cut, p_test, p_hold, _specimen_of(ds))
+    bound_of = (lambda sp: _bound_windows(ds, sp, bound)) if config.bound_disagreement else None
+    upper, upper_metrics = _upper_bound(config, cut, p_test, p_hold, _specimen_of(ds), bound_of, bound.margin_c)
     if upper is not None:
         full_cfg["upper_bound"] = upper.to_dict()
     metrics = {"test": m_test, "holdout": m_hold, "best_val_loss": best, "upper_bound": upper_metrics,

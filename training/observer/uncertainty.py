@@ -22,6 +22,21 @@ and the physics bound and the IR labels take over). A regression network flatten
 so the width must grow where the input leaves the support, whatever the calibration set (which is
 inside it) says.
 
+**The physics model as a second branch** (``physics``; off when False). The network and the grey-box
+thermal bound (``training.observer.thermal_bound``, a model of the heat input that knows nothing of the
+training labels' range) are two estimators of one rise. The bound covers the truth when either branch
+does:
+
+    dT_hi = max(dT_hat + q * w(x), B0(x) + q),    B0 = thermal bound - its margin,
+
+where the OOD widening w belongs to the network's branch only (the heat-input model does not flatten
+outside the network's support). With r = dT_true - dT_hat and the disagreement d = max(0, B0 - dT_hat),
+truth <= dT_hi exactly when min(r / w, r - d) <= q, so q is the split-conformal quantile of that score on
+the held-out residuals (any score fixed before calibration keeps the guarantee where calibration and use
+are exchangeable). It matters where they are not: a rib-trained observer on a skull reads inside its
+feature support (s < 1) while the bone runs hotter than any rib label, which the OOD score cannot see
+and the heat-input model can.
+
 >>> import numpy as np
 >>> rng = np.random.default_rng(0)
 >>> train = rng.standard_normal((500, 4, 2)).astype(np.float32)
@@ -91,10 +106,23 @@ def fit_ood(windows: np.ndarray, max_windows: int = 20000, seed: int = 0) -> Ood
                     float(max(np.quantile(d, OOD_REF_QUANTILE), 1e-9)))
 
 
+def disagreement(dT_hat, dT_bound, margin_c: float) -> np.ndarray:
+    """d = max(0, dT_bound - margin_c - dT_hat) [C]: how much hotter the thermal bound without its margin
+    reads than the network (0 where the bound is missing).
+
+    >>> disagreement([10.0, 20.0], [16.0, 22.0], 4.0).tolist()
+    [2.0, 0.0]
+    """
+    d = np.asarray(dT_bound, dtype=float) - float(margin_c) - np.asarray(dT_hat, dtype=float)
+    return np.where(np.isfinite(d), np.maximum(d, 0.0), 0.0)
+
+
 @dataclass(frozen=True)
 class UpperBound:
-    """dT_hi = dT_hat + q_c * (1 + ood_gain * max(0, s - 1)); ``calibration`` names the calibration set,
-    ``n_cal`` its size, ``alpha`` the miscoverage it was calibrated for."""
+    """dT_hi = dT_hat + q_c * w(s), w = 1 + ood_gain * clip(s - 1, 0, ood_cap - 1); with ``physics``, the
+    largest of that and dT_hat + d + q_c (d the physics model's disagreement, ``disagreement``);
+    ``calibration`` names the calibration set, ``n_cal`` its size, ``alpha`` the miscoverage it was
+    calibrated for."""
 
     q_c: float
     ood: OodModel
@@ -103,26 +131,33 @@ class UpperBound:
     calibration: str = ""
     n_cal: int = 0
     ood_cap: float = 2.0
+    physics: bool = False
 
     def widening(self, score) -> np.ndarray:
         """w(s) = 1 + ood_gain * clip(s - 1, 0, ood_cap - 1)."""
         return 1.0 + self.ood_gain * np.clip(np.asarray(score, dtype=float) - 1.0, 0.0, self.ood_cap - 1.0)
 
-    def width(self, score) -> np.ndarray:
-        """dT_hi - dT_hat [C] for OOD scores ``score``."""
-        return self.q_c * self.widening(score)
+    def width(self, score, disagreement_c=None) -> np.ndarray:
+        """dT_hi - dT_hat [C] for OOD scores ``score`` and the physics model's disagreements
+        ``disagreement_c`` [C] (``disagreement``; used when ``physics`` is set, None counts as 0)."""
+        w = self.q_c * self.widening(score)
+        if self.physics and disagreement_c is not None:
+            w = np.maximum(w, self.q_c + np.maximum(np.asarray(disagreement_c, dtype=float), 0.0))
+        return w
 
-    def upper(self, dT_hat, score) -> np.ndarray:
-        return np.asarray(dT_hat, dtype=float) + self.width(score)
+    def upper(self, dT_hat, score, disagreement_c=None) -> np.ndarray:
+        return np.asarray(dT_hat, dtype=float) + self.width(score, disagreement_c)
 
     def to_dict(self) -> dict:
         return {"q_c": self.q_c, "alpha": self.alpha, "ood_gain": self.ood_gain, "ood_cap": self.ood_cap,
-                "calibration": self.calibration, "n_cal": self.n_cal, "ood": self.ood.to_dict()}
+                "calibration": self.calibration, "n_cal": self.n_cal, "ood": self.ood.to_dict(),
+                "physics": self.physics}
 
     @classmethod
     def from_dict(cls, d: dict) -> "UpperBound":
         return cls(float(d["q_c"]), OodModel.from_dict(d["ood"]), float(d["alpha"]), float(d["ood_gain"]),
-                   str(d.get("calibration", "")), int(d.get("n_cal", 0)), float(d.get("ood_cap", 2.0)))
+                   str(d.get("calibration", "")), int(d.get("n_cal", 0)), float(d.get("ood_cap", 2.0)),
+                   bool(d.get("physics", False)))
 
 
 def conformal_quantile(scores: np.ndarray, alpha: float) -> float:
@@ -140,9 +175,13 @@ def conformal_quantile(scores: np.ndarray, alpha: float) -> float:
 
 
 def calibrate(dT_true, dT_hat, ood_score, ood: OodModel, alpha: float = 0.01, ood_gain: float = 1.0,
-              calibration: str = "", ood_cap: float = 2.0, groups=None) -> UpperBound:
+              calibration: str = "", ood_cap: float = 2.0, groups=None, disagreement_c=None) -> UpperBound:
     """The upper bound from calibration residuals (labelled windows of specimens the observer was not
     trained on). ``q_c`` is never below 0 (dT_hi >= dT_hat).
+
+    ``disagreement_c`` (n,) [C], optional: the thermal bound's disagreement with the network at each
+    residual (``disagreement``); given, the bound has the physics model as its second branch
+    (``physics``: the score is min(r / w, r - d)).
 
     ``groups`` (n,), optional: the specimen of each residual. Then each specimen gets its own conformal
     quantile and ``q_c`` is the largest: the bound then holds at level ``1 - alpha`` on each held-out
@@ -168,6 +207,12 @@ def calibrate(dT_true, dT_hat, ood_score, ood: OodModel, alpha: float = 0.01, oo
     if keep.sum() < 20:
         raise ValueError(f"need at least 20 calibration labels for the upper bound, got {int(keep.sum())}")
     scaled = r / np.where(keep, w, 1.0)
+    physics = disagreement_c is not None
+    if physics:  # covered when either branch covers: the network's (r / w <= q) or the physics one (r - d <= q)
+        d = np.asarray(disagreement_c, float)
+        if d.shape != r.shape:
+            raise ValueError(f"disagreement_c must have one entry per residual ({r.shape}), got {d.shape}")
+        scaled = np.minimum(scaled, r - np.maximum(d, 0.0))
     if groups is None:
         q = _group_quantile(scaled[keep], alpha)
     else:
@@ -175,7 +220,7 @@ def calibrate(dT_true, dT_hat, ood_score, ood: OodModel, alpha: float = 0.01, oo
         if g.shape != r.shape:
             raise ValueError(f"groups must have one entry per residual ({r.shape}), got {g.shape}")
         q = max(_group_quantile(scaled[keep & (g == k)], alpha, str(k)) for k in dict.fromkeys(g[keep].tolist()))
-    return UpperBound(max(0.0, q), ood, alpha, ood_gain, calibration, int(keep.sum()), ood_cap)
+    return UpperBound(max(0.0, q), ood, alpha, ood_gain, calibration, int(keep.sum()), ood_cap, physics)
 
 
 def _group_quantile(scores: np.ndarray, alpha: float, name: str = "") -> float:
@@ -210,5 +255,5 @@ def auroc(negatives, positives) -> float | None:
     return float((r_pos - len(b) * (len(b) + 1) / 2) / (len(a) * len(b)))
 
 
-__all__ = ["OodModel", "UpperBound", "auroc", "calibrate", "conformal_quantile", "coverage", "fit_ood",
-           "window_summary"]
+__all__ = ["OodModel", "UpperBound", "auroc", "calibrate", "conformal_quantile", "coverage", "disagreement",
+           "fit_ood", "window_summary"]
