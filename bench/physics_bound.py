@@ -1,14 +1,13 @@
-"""dT_hi centred on the hotter of the network and the thermal bound, on skulls and ribs (prints; not a
-test).
+"""dT_hi with the thermal bound as its second branch, on skulls and ribs (prints; not a test).
 
-``train observer`` calibrates dT_hi = max(dT_hat, bound - margin) + q w(OOD) by default
-(``training.observer.uncertainty``, "the physics model's disagreement"); ``--no-bound-disagreement``
-gives the plain dT_hi = dT_hat + q w(OOD). The bench trains both bundles on the dataset of a
+``train observer`` calibrates dT_hi = max(dT_hat + q w(OOD), bound - margin + q) by default
+(``training.observer.uncertainty``, "the physics model as a second branch"); ``--no-bound-disagreement``
+gives the network's branch alone, dT_hi = dT_hat + q w(OOD). The bench trains both bundles on the dataset of a
 ``macro demo --out DEMO`` run (same seed, so the same network: checked), then, with the demo's policy
 behind the safety filter on the realistic twin (seed 0, one trial per specimen, the specimen the unit):
 
 1. the skulls a-f and ``--unseen`` skulls skull-unseen2026000.. with each observer;
-2. the same skulls with the physics-centred observer and no filter (the cut-time reference of issue 14);
+2. the same skulls with the physics branch and no filter (the cut-time reference of issue 14);
 3. ``--ribs`` unseen ribs (rib-unseen2026000..) with each observer: what the wider bound costs on ribs.
 
 About 1 minute per flap per worker on this machine's cores. Finished trials in --work are reused.
@@ -91,18 +90,20 @@ def main() -> None:
     rib = {name: rib_lines(policy, obs[name], a.work / f"rib-{name}", ribs, a.workers) for name in ("plain", "physics")}
     print(f"{time.perf_counter() - t0:7.0f} s  ribs: {len(ribs)} lines per observer", flush=True)
 
-    print(f"\n{len(skulls)} skulls, realistic twin, learned policy behind the filter: dT_hi plain against "
-          "centred on the hotter estimator\n")
-    print("\n".join(flap_table(res["plain"], res["physics"], "dT_hi plain", "physics-centred")))
-    print(f"\n{len(skulls)} skulls: physics-centred, filtered against unfiltered\n")
+    print(f"\n{len(skulls)} skulls, realistic twin, learned policy behind the filter: dT_hi of the network "
+          "alone against with the physics branch\n")
+    print("\n".join(flap_table(res["plain"], res["physics"], "network branch alone", "with the physics branch")))
+    print(f"\n{len(skulls)} skulls, with the physics branch: filtered against unfiltered\n")
     print("\n".join(flap_table(res["unfiltered"], res["physics"], "unfiltered", "filtered")))
     ratio = np.array([f["duration_s"] / u["duration_s"] for f, u in zip(res["physics"], res["unfiltered"])
                       if f["completed"] and u["completed"]])
     if len(ratio):
         print(f"\ncut time filtered / unfiltered, skulls both completed ({len(ratio)}): "
               f"{ratio.min():.2f} to {ratio.max():.2f} (mean {ratio.mean():.2f})")
-    print(f"\n{len(ribs)} unseen ribs, behind the filter: dT_hi plain against physics-centred\n")
-    print("\n".join(flap_table(rib["plain"], rib["physics"], "dT_hi plain", "physics-centred", RIB_ROWS)))
+    print(f"\n{len(ribs)} unseen ribs, behind the filter: dT_hi of the network alone against with the physics "
+          "branch\n")
+    print("\n".join(flap_table(rib["plain"], rib["physics"], "network branch alone", "with the physics branch",
+                                RIB_ROWS)))
     for name, rows in (*res.items(), *(("rib " + k, v) for k, v in rib.items())):
         bad = [s["specimen"] for s in rows if not s["completed"] or s.get("dura_breach")]
         print(f"{name}: {len(rows) - len(bad)}/{len(rows)} complete without dura breach"
