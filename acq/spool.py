@@ -20,8 +20,10 @@ import pyarrow.parquet as pq
 
 
 def row_group_size(table: str) -> int:
-    """Rows per Parquet row group of a session table: 64 IR frames (about 2.5 s at 25 Hz), else 2^20 rows."""
-    return 64 if table == "ir" else 1 << 20
+    """Rows per Parquet row group of a session table: 64 IR frames (about 2.5 s at 25 Hz), 2^18 rows of
+    force or audio (5.1 s at 51.2 kS/s: encoded while the recording goes on, not all at its end), else
+    2^20 rows."""
+    return {"ir": 64, "force": 1 << 18, "audio": 1 << 18}.get(table, 1 << 20)
 
 
 class TableSpool:
