@@ -143,6 +143,9 @@ def test_the_physics_disagreement_widens_the_bound_where_the_network_reads_low()
     assert plain.width(0.0, 6.0) == plain.q_c  # a bound calibrated without it ignores it
     same = calibrate(r_cal, z, z, ood, alpha=0.01, disagreement_c=z)
     assert same.q_c == plain.q_c
+    gaps = np.where(np.arange(n) % 7 == 0, np.nan, d_cal)  # no thermal bound at some windows: no branch
+    assert calibrate(r_cal, z, z, ood, alpha=0.01, disagreement_c=gaps).q_c == calibrate(
+        r_cal, z, z, ood, alpha=0.01, disagreement_c=np.nan_to_num(gaps)).q_c
     with pytest.raises(ValueError, match="one entry per residual"):
         calibrate(r_cal, z, z, ood, disagreement_c=d_cal[:10])
 

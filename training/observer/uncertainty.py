@@ -212,7 +212,8 @@ def calibrate(dT_true, dT_hat, ood_score, ood: OodModel, alpha: float = 0.01, oo
         d = np.asarray(disagreement_c, float)
         if d.shape != r.shape:
             raise ValueError(f"disagreement_c must have one entry per residual ({r.shape}), got {d.shape}")
-        scaled = np.minimum(scaled, r - np.maximum(d, 0.0))
+        d = np.where(np.isfinite(d), np.maximum(d, 0.0), 0.0)  # no bound there: no physics branch to add
+        scaled = np.minimum(scaled, r - d)
     if groups is None:
         q = _group_quantile(scaled[keep], alpha)
     else:
