@@ -140,9 +140,7 @@ class TableCollector:
                 tables = self._small_tables()
             else:
                 tables = self.tables(daq_t_first_ns, audio_scale)
-        counts = {**written, **{k: v.num_rows for k, v in tables.items()}}
-        order = {k: i for i, k in enumerate(("force", "audio", "ir"))}
-        counts = dict(sorted(counts.items(), key=lambda kv: order.get(kv[0], len(order))))
+        counts = {**written, **{k: v.num_rows for k, v in tables.items()}}  # force, audio, ir first either way
         return Derived(tables=tables, last_t_ns=self.last_t_ns, truncated=truncated, messages=self.messages,
                        counts=counts, force_tare=self.force_tare, written=[f"{k}.parquet" for k in written])
 

@@ -38,15 +38,16 @@ def sh(*args: str) -> None:
 
 
 def learned_flaps(policy: Path, observer: Path, out: Path, specimens: list[str], workers: int,
-                  extra: tuple[str, ...] = ()) -> list[dict]:
-    """One flap of the learned policy behind the filter per skull (``runtime run ... extra``), into
-    ``out``; finished flaps there are reused. The summaries, in specimen order."""
+                  extra: tuple[str, ...] = (), protocol: str = "spiral") -> list[dict]:
+    """One flap (or, with ``protocol="line"``, one rib line) of the learned policy behind the filter per
+    specimen (``runtime run ... extra``), into ``out``; finished trials there are reused. The summaries,
+    in specimen order."""
     def one(spec: str) -> dict:
-        done = sorted(out.glob(f"{spec}_spiral_learned_r0_s0/summary.json"))
+        done = sorted(out.glob(f"{spec}_{protocol}_learned_r0_s0/summary.json"))
         if not done:
-            sh("runtime", "run", "--specimen", spec, "--protocol", "spiral", "--trials", "1",
+            sh("runtime", "run", "--specimen", spec, "--protocol", protocol, "--trials", "1",
                "--policy", str(policy), "--observer", str(observer), "--out", str(out), *extra)
-            done = sorted(out.glob(f"{spec}_spiral_learned_r0_s0/summary.json"))
+            done = sorted(out.glob(f"{spec}_{protocol}_learned_r0_s0/summary.json"))
         return json.loads(done[0].read_text())
 
     with ThreadPoolExecutor(workers) as pool:

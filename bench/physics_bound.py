@@ -21,7 +21,6 @@ import argparse
 import json
 import sys
 import time
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -43,19 +42,6 @@ def observers(demo: Path, work: Path, holdout: str) -> dict[str, Path]:
     if a != b:
         sys.exit("the two observers' networks differ: the comparison would not be of the bound alone")
     return out
-
-
-def rib_lines(policy: Path, observer: Path, out: Path, ribs: list[str], workers: int) -> list[dict]:
-    def one(spec: str) -> dict:
-        done = sorted(out.glob(f"{spec}_line_learned_r0_s0/summary.json"))
-        if not done:
-            sh("runtime", "run", "--specimen", spec, "--trials", "1", "--policy", str(policy),
-               "--observer", str(observer), "--out", str(out))
-            done = sorted(out.glob(f"{spec}_line_learned_r0_s0/summary.json"))
-        return json.loads(done[0].read_text())
-
-    with ThreadPoolExecutor(workers) as pool:
-        return list(pool.map(one, ribs))
 
 
 def main() -> None:
@@ -87,7 +73,8 @@ def main() -> None:
     res["unfiltered"] = learned_flaps(policy, obs["physics"], a.work / "skull-unfiltered", skulls, a.workers,
                                       ("--no-filter",))
     print(f"{time.perf_counter() - t0:7.0f} s  skulls, unfiltered: {len(skulls)} flaps", flush=True)
-    rib = {name: rib_lines(policy, obs[name], a.work / f"rib-{name}", ribs, a.workers) for name in ("plain", "physics")}
+    rib = {name: learned_flaps(policy, obs[name], a.work / f"rib-{name}", ribs, a.workers, protocol="line")
+           for name in ("plain", "physics")}
     print(f"{time.perf_counter() - t0:7.0f} s  ribs: {len(ribs)} lines per observer", flush=True)
 
     print(f"\n{len(skulls)} skulls, realistic twin, learned policy behind the filter: dT_hi of the network "
