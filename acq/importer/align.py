@@ -3,11 +3,21 @@
 In the spirit of the labeller's latency estimate (``labeling.labels.estimate_latency``): the IR hot spot
 (mean of the hottest pixels of each frame, minus its pre-cut level) is modelled as a linear combination
 of first-order lags (0.3, 1 and 4 s: bone's fast and slow heating) of the force envelope (RMS of the
-force magnitude over 256-sample blocks) at ``t + offset``. A coarse offset comes from the two onsets
-(force rises above its noise; the hot spot rises above its noise); the fit on frame-to-frame differences
-around the onset then refines it on a 1 ms grid. The uncertainty is the half width of the offsets whose
-residual is within one noise variance of the best (a profile likelihood, delta chi^2 = 1), at least the
-grid step.
+force magnitude over 256-sample blocks) at ``t + offset``.
+
+1. A coarse offset lines up the two onsets: the force rises above its noise; the hot spot rises above
+   its noise and stays up for most of a second (a warm shank crossing the view is not a cut).
+2. That difference carries the hot spot's delay behind the force: at first the cut surface is in the
+   shank's shadow and the hottest visible point is not yet the fresh surface (the labeller leaves out
+   the first 4 mm of travel for the same reason). Measured on the twin, 0.1-0.7 s at 2-5 mm/s.
+3. The fit of the frame-to-frame differences from ``settle_s`` after the force onset to the end, where
+   the fresh surface is in view, corrects it: the offset on a 5 ms grid over ``search_s``, refined on a
+   1 ms grid, twice (the second pass without the frame pairs the first could not explain).
+
+The uncertainty is the half width of the offsets whose residual is within one noise variance of the
+best (a profile likelihood, delta chi^2 = 1), on both grids, at least the 1 ms step. It is statistical:
+it does not see a model that fits the wrong offset well, which happens on slow feeds (1.5 mm/s) where the
+hot spot lags the truth for seconds (``bench/align.py``, docs/import.md).
 """
 
 from __future__ import annotations
@@ -36,7 +46,7 @@ class Alignment:
     frames_used: int
 
     def to_dict(self) -> dict:
-        return {"method": "onset of cutting (force rise vs IR hot spot)", "offset_s": self.offset_ns / 1e9,
+        return {"method": "onset of cutting (force rise vs IR hot spot, refined by a fit after the cut settles)", "offset_s": self.offset_ns / 1e9,
                 "uncertainty_s": self.uncertainty_s, "force_onset_ns": self.force_onset_ns,
                 "ir_onset_own_clock_ns": self.ir_onset_ns, "frames_used": self.frames_used}
 
@@ -72,10 +82,17 @@ def hot_spot(frames: Iterator[np.ndarray], raw_per_kelvin: float) -> np.ndarray:
     return np.asarray(out)
 
 
-def _onset(values: np.ndarray, floor: float, n_pre: int) -> int | None:
+def _onset(values: np.ndarray, floor: float, n_pre: int, hold: int = 1) -> int | None:
+    """First index above the pre-cut level by ``floor`` and 6 noise sigmas that stays above on at least
+    80 % of the ``hold`` samples from it and is still rising by as much ``hold`` samples later (a cut's
+    hot spot grows; a warm shank crossing the view gives a step that does not)."""
     base = np.median(values[:n_pre])
     noise = 1.4826 * np.median(np.abs(values[:n_pre] - base)) + 1e-12
     above = values - base > max(floor, 6 * noise)
+    if hold > 1:
+        share = np.convolve(above.astype(float), np.ones(hold), "full")[hold - 1:] / hold
+        ahead = np.r_[values[hold:], np.full(hold, values[-1])]
+        above &= (share >= 0.8) & (ahead - values > max(floor, 6 * noise))
     return int(np.argmax(above)) if above.any() else None
 
 
@@ -100,16 +117,40 @@ def _profile(grid, t_ns, dy, keep, env_t, basis) -> np.ndarray:
     return out
 
 
+def _search(coarse_grid, step_s, t_ns, dy, keep, env_t, basis, passes: int = 2):
+    """(best offset [s], its profile half width [s], the frame pairs kept) on ``coarse_grid``, refined on a
+    ``step_s`` grid around its minimum; a second pass drops the pairs the first could not explain."""
+    coarse_step = float(coarse_grid[1] - coarse_grid[0]) if len(coarse_grid) > 1 else step_s
+    for _ in range(passes):
+        res_c = _profile(coarse_grid, t_ns, dy, keep, env_t, basis)
+        centre = coarse_grid[int(np.argmin(res_c))]
+        grid = np.arange(centre - 2 * coarse_step, centre + 2 * coarse_step + step_s / 2, step_s)
+        res = _profile(grid, t_ns, dy, keep, env_t, basis)
+        best = int(np.argmin(res))
+        if passes > 1:
+            r = dy - _fit(t_ns + grid[best] * 1e9, dy, keep, env_t, basis)
+            keep = keep & (np.abs(r) <= 4 * 1.4826 * np.median(np.abs(r[keep])) + 1e-9)
+    sigma2 = res[best] / max(1, int(keep.sum()) - len(LAGS_S))
+    inside = np.r_[grid[res <= res[best] + sigma2], coarse_grid[res_c <= res[best] + sigma2]]
+    return float(grid[best]), max(step_s, float(inside.max() - inside.min()) / 2), keep
+
+
 def estimate_offset(env_t: np.ndarray, env: np.ndarray, ir_t_own: np.ndarray, hot: np.ndarray, *,
-                    search_s: float = 0.5, step_s: float = 1e-3, window_s: tuple[float, float] = (-1.0, 2.0),
-                    force_floor_n: float = 1.0, hot_floor_k: float = 0.5) -> Alignment:
+                    search_s: tuple[float, float] = (-0.5, 3.0), settle_s: float = 2.5, step_s: float = 1e-3,
+                    coarse_step_s: float = 5e-3, force_floor_n: float = 1.0,
+                    hot_floor_k: float = 0.5) -> Alignment:
     """The offset [ns] that puts IR frames (own clock ``ir_t_own``) on the DAQ clock of the envelope.
 
     Onsets: the envelope above ``force_floor_n`` [N] and 6 noise sigmas; the hot spot above
-    ``hot_floor_k`` [K] and 6 sigmas. Raises DataError when either stream shows no onset of cutting.
+    ``hot_floor_k`` [K] and 6 sigmas for most of a second. The onset difference is then corrected by
+    the offset in ``search_s`` [s] (positive: the IR later; the hot spot appears after the force rises,
+    once the cut surface is out of the shank's shadow) that best fits the frames from ``settle_s`` after
+    the force onset to the end, where the hottest visible point is the fresh cut surface. Raises
+    DataError when either stream shows no onset of cutting or too few frames follow it.
     """
+    fps = 1e9 / float(np.median(np.diff(ir_t_own))) if len(ir_t_own) > 1 else 1.0
     i_f = _onset(env, force_floor_n, max(4, len(env) // 20))
-    i_h = _onset(hot, hot_floor_k, max(3, min(len(hot) // 10, 25)))
+    i_h = _onset(hot, hot_floor_k, max(3, min(len(hot) // 10, 25)), hold=max(1, int(round(fps))))
     if i_f is None or i_h is None:
         which = "force" if i_f is None else "IR hot spot"
         raise DataError(f"cannot align force and IR: no onset of cutting in the {which}; declare the offset "
@@ -117,20 +158,12 @@ def estimate_offset(env_t: np.ndarray, env: np.ndarray, ir_t_own: np.ndarray, ho
     coarse = int(env_t[i_f]) - int(ir_t_own[i_h])
     dt = float(np.median(np.diff(env_t))) / 1e9
     basis = [lfilter([1 - np.exp(-dt / tau)], [1, -np.exp(-dt / tau)], env) for tau in LAGS_S]
-    rel = (ir_t_own + coarse - env_t[i_f]) / 1e9
-    use = (rel >= window_s[0]) & (rel <= window_s[1])
+    use = (ir_t_own + coarse - env_t[i_f]) / 1e9 >= settle_s
     t_use, dy = ir_t_own[use], np.diff(hot[use])
     if len(dy) < 10:
-        raise DataError("cannot align force and IR: fewer than 10 frames around the onset of cutting")
-    grid = np.arange(-search_s, search_s + step_s / 2, step_s)
-    keep = np.ones(len(dy), bool)
-    for _ in range(2):  # the second pass without the frame pairs the first fit could not explain (splashes)
-        res = _profile(grid, t_use + coarse, dy, keep, env_t, basis)
-        best = int(np.argmin(res))
-        r = dy - _fit(t_use + coarse + grid[best] * 1e9, dy, keep, env_t, basis)
-        keep = np.abs(r) <= 4 * 1.4826 * np.median(np.abs(r[keep])) + 1e-9
-    sigma2 = res[best] / max(1, int(keep.sum()) - len(LAGS_S))
-    inside = grid[res <= res[best] + sigma2]
-    unc = max(step_s, float(inside.max() - inside.min()) / 2)
-    offset = coarse + int(round(grid[best] * 1e9))
-    return Alignment(offset, unc, int(env_t[i_f]), int(ir_t_own[i_h]), int(use.sum()))
+        raise DataError(f"cannot align force and IR: fewer than 10 frames from {settle_s:g} s after the onset "
+                        "of cutting (a longer recording, or declare the offset or a trigger channel)")
+    coarse_grid = np.arange(search_s[0], search_s[1] + coarse_step_s / 2, coarse_step_s)
+    best, unc, keep = _search(coarse_grid, step_s, t_use + coarse, dy, np.ones(len(dy), bool), env_t, basis)
+    offset = coarse + int(round(best * 1e9))
+    return Alignment(offset, unc, int(env_t[i_f]), int(ir_t_own[i_h]), int(keep.sum()))

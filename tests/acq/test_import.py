@@ -91,16 +91,24 @@ def test_scaled_tdms_mcap_bag_and_a_trigger_channel(cut, tmp_path):
     assert b.manifest.provenance["alignment"]["thermal"]["method"] == "trigger"
 
 
-def test_onset_alignment_recovers_an_injected_offset_within_10_ms(cut, tmp_path):
-    est = {}
-    for off in (1e-9, -0.35):
-        p = export_session(cut, tmp_path / f"x{off}", ExportOptions(ir_offset_s=off))
+@pytest.fixture(scope="module")
+def long_cut(tmp_path_factory):
+    """A 10 s twin line cut: the alignment fits the frames from 2.5 s after the onset (about 2.2 s)."""
+    from acq.recorder import RecordConfig, record
+
+    out = tmp_path_factory.mktemp("long")
+    return record(RecordConfig(out=out, specimen="rib-11", duration_s=10.0, seed=23, session_id="long")).path
+
+
+def test_onset_alignment_recovers_an_injected_offset_within_10_ms(long_cut, tmp_path):
+    for off in (0.05, -0.35, 0.8):  # a non-zero offset: the export then declares a clock of its own
+        p = export_session(long_cut, tmp_path / f"x{off}", ExportOptions(ir_offset_s=off))
         res = run_import(ImportConfig(mapping=p, out=tmp_path / "s", overwrite=True))
         a = res.manifest.provenance["alignment"]["thermal"]
-        assert a["uncertainty_s"] > 0 and a["method"].startswith("onset")
-        est[off] = -a["offset_s"]
-    for off in (-0.35,):
-        assert abs((est[off] - est[1e-9]) - off) < 0.010
+        assert a["method"].startswith("onset") and 0 < a["uncertainty_s"] < 0.02
+        assert abs(-a["offset_s"] - off) < 0.010, (off, a)  # absolute: the clocks' true offset is -off
+        ir = open_session(res.path).ir["t_ns"].to_numpy()
+        assert np.abs(ir - open_session(long_cut).ir["t_ns"].to_numpy()).max() < 10_000_000
 
 
 def _copy(exported, tmp_path):

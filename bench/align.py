@@ -1,0 +1,75 @@
+"""The IR clock's offset estimated from the onset of cutting, against a known injected offset (not a test).
+
+For each specimen and feed: a twin line cut is recorded, exported as a lab would bring it (TDMS, a TIFF
+stack whose times are on a camera clock shifted by a random known offset, a ROS 2 bag) and imported with
+``clock = "own"``. Two estimates of the offset are compared, side by side, on the same files:
+
+* the onset difference alone (the force envelope's rise against the hot spot's rise), which carries the
+  hot spot's delay behind the force (the cut surface is in the shank's shadow at first);
+* ``acq import``'s estimate: that difference refined by the fit of the frames after the cut settles.
+
+The unit is the session, one per specimen (no repeats of one specimen); the errors are absolute (the
+estimate minus the injected offset). ``uncertainty_s`` is checked as well: the share of sessions whose
+error is within twice it.
+
+    PYTHONPATH=. python bench/align.py [--specimens rib-09,rib-10,...] [--feeds 2.5,3.5,...] [--seconds 12]
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from acq.importer import ImportConfig, run_import
+from acq.importer.export_fixture import ExportOptions, export_session
+from acq.recorder import RecordConfig, record
+
+SPECIMENS = "rib-09,rib-10,rib-11,rib-12,rib-13,rib-14,rib-15,rib-16"
+FEEDS = "2.5,3.5,3.0,2.0,4.5,1.5,5.0,3.0"
+
+
+def measure(specimen: str, v_f: float, seed: int, seconds: float, work: Path) -> dict:
+    offset = float(np.random.default_rng(seed).uniform(-1.0, 1.0))
+    rec = record(RecordConfig(out=work / "rec", specimen=specimen, v_f=v_f, duration_s=seconds, seed=seed,
+                              session_id=f"{specimen}-{seed}"))
+    mapping = export_session(rec.path, work / f"x-{specimen}-{seed}", ExportOptions(ir_offset_s=offset))
+    a = run_import(ImportConfig(mapping=mapping, out=work / "imp", overwrite=True)).manifest
+    al = a.provenance["alignment"]["thermal"]
+    onset_only = (al["force_onset_ns"] - al["ir_onset_own_clock_ns"]) / 1e9
+    return {"specimen": specimen, "v_f": v_f, "injected_s": offset, "onset_err_s": -onset_only - offset,
+            "fit_err_s": -al["offset_s"] - offset, "unc_s": al["uncertainty_s"]}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--specimens", default=SPECIMENS)
+    ap.add_argument("--feeds", default=FEEDS, help="feed [mm/s] per specimen, in the same order")
+    ap.add_argument("--seconds", type=float, default=12.0)
+    ap.add_argument("--seed", type=int, default=100)
+    args = ap.parse_args()
+    specimens, feeds = args.specimens.split(","), [float(v) for v in args.feeds.split(",")]
+    if len(feeds) != len(specimens):
+        raise SystemExit("bench/align.py: --feeds needs one feed per specimen")
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for i, (sp, vf) in enumerate(zip(specimens, feeds)):
+            rows.append(measure(sp, vf, args.seed + i, args.seconds, Path(tmp)))
+            r = rows[-1]
+            print(f"{sp:10s} v_f {vf:3.1f} mm/s  injected {r['injected_s']:+.3f} s  onset difference error "
+                  f"{r['onset_err_s'] * 1e3:+8.1f} ms  fitted error {r['fit_err_s'] * 1e3:+8.1f} ms  "
+                  f"(uncertainty {r['unc_s'] * 1e3:.1f} ms)", flush=True)
+    on = np.abs([r["onset_err_s"] for r in rows]) * 1e3
+    fit = np.abs([r["fit_err_s"] for r in rows]) * 1e3
+    within = np.mean([abs(r["fit_err_s"]) <= 2 * r["unc_s"] for r in rows])
+    print(f"\n{len(rows)} specimens | onset difference | fitted | ratio")
+    print(f"median |error| | {np.median(on):.1f} ms | {np.median(fit):.1f} ms | {np.median(on) / np.median(fit):.1f}x")
+    print(f"max |error| | {on.max():.1f} ms | {fit.max():.1f} ms | {on.max() / fit.max():.1f}x")
+    print(f"within 10 ms | {np.mean(on <= 10):.2f} | {np.mean(fit <= 10):.2f} |")
+    print(f"fitted error within 2 x uncertainty: {within:.2f}")
+
+
+if __name__ == "__main__":
+    main()
