@@ -277,6 +277,11 @@ def import_cmd(mapping, out, session_id, overwrite, template_kind):
     err.print(f"imported: {res.recording_s:.2f} s in {res.seconds:.2f} s ({res.recording_s / res.seconds:.0f}x real "
               f"time), force {c.get('force', 0):,} samples, IR {c.get('ir', 0)} frames, robot {c.get('robot', 0)} "
               f"states", highlight=False)
+    al = res.manifest.provenance.get("alignment", {}).get("thermal", {})
+    if str(al.get("method", "")).startswith("onset"):
+        err.print(f"IR clock offset estimated from the cut: {al['offset_s']:+.3f} s +/- {al['uncertainty_s']:.3f} s "
+                  "(statistical; declare a trigger channel or offset_s where the absolute offset matters)",
+                  highlight=False)
     click.echo(str(res.path))
 
 

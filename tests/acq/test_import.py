@@ -5,6 +5,7 @@ import dataclasses
 import json
 import shutil
 import tomllib
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -103,11 +104,16 @@ def long_cut(tmp_path_factory):
 def test_onset_alignment_recovers_an_injected_offset_within_10_ms(long_cut, tmp_path):
     for off in (0.05, -0.35, 0.8):  # a non-zero offset: the export then declares a clock of its own
         p = export_session(long_cut, tmp_path / f"x{off}", ExportOptions(ir_offset_s=off))
-        res = run_import(ImportConfig(mapping=p, out=tmp_path / "s", overwrite=True))
-        a = res.manifest.provenance["alignment"]["thermal"]
+        if off > 0.5:  # through the command line, which says the offset was estimated
+            r = run_acq("import", p, "--out", tmp_path / "cli")
+            assert r.returncode == 0 and "IR clock offset estimated from the cut" in r.stderr
+            path = Path(r.stdout.strip().splitlines()[-1])
+        else:
+            path = run_import(ImportConfig(mapping=p, out=tmp_path / "s", overwrite=True)).path
+        a = open_session(path).manifest.provenance["alignment"]["thermal"]
         assert a["method"].startswith("onset") and 0 < a["uncertainty_s"] < 0.02
         assert abs(-a["offset_s"] - off) < 0.010, (off, a)  # absolute: the clocks' true offset is -off
-        ir = open_session(res.path).ir["t_ns"].to_numpy()
+        ir = open_session(path).ir["t_ns"].to_numpy()
         assert np.abs(ir - open_session(long_cut).ir["t_ns"].to_numpy()).max() < 10_000_000
 
 
