@@ -15,7 +15,8 @@ force magnitude over 256-sample blocks) at ``t + offset``.
    1 ms grid, twice (the second pass without the frame pairs the first could not explain).
 
 The uncertainty is the half width of the offsets whose residual is within one noise variance of the
-best (a profile likelihood, delta chi^2 = 1), on both grids, at least the 1 ms step. It is statistical:
+best (a profile likelihood, delta chi^2 = 1; the variance scaled up by (1 + rho) / (1 - rho) for
+residuals with lag-one correlation rho > 0), on both grids, at least the 1 ms step. It is statistical:
 it does not see a model that fits the wrong offset well, which happens on slow feeds (1.5 mm/s) where the
 hot spot lags the truth for seconds (``bench/align.py``, docs/import.md).
 """
@@ -131,6 +132,9 @@ def _search(coarse_grid, step_s, t_ns, dy, keep, env_t, basis, passes: int = 2):
             r = dy - _fit(t_ns + grid[best] * 1e9, dy, keep, env_t, basis)
             keep = keep & (np.abs(r) <= 4 * 1.4826 * np.median(np.abs(r[keep])) + 1e-9)
     sigma2 = res[best] / max(1, int(keep.sum()) - len(LAGS_S))
+    r = (dy - _fit(t_ns + grid[best] * 1e9, dy, keep, env_t, basis))[keep]
+    rho = float(np.corrcoef(r[:-1], r[1:])[0, 1]) if len(r) > 2 else 0.0
+    sigma2 *= (1 + max(rho, 0.0)) / (1 - min(max(rho, 0.0), 0.9))  # fewer independent pairs (AR(1))
     inside = np.r_[grid[res <= res[best] + sigma2], coarse_grid[res_c <= res[best] + sigma2]]
     return float(grid[best]), max(step_s, float(inside.max() - inside.min()) / 2), keep
 
