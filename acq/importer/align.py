@@ -17,8 +17,9 @@ force magnitude over 256-sample blocks) at ``t + offset``.
 The uncertainty is the half width of the offsets whose residual is within one noise variance of the
 best (a profile likelihood, delta chi^2 = 1; the variance scaled up by (1 + rho) / (1 - rho) for
 residuals with lag-one correlation rho > 0), on both grids, at least the 1 ms step. It is statistical:
-it does not see a model that fits the wrong offset well, which happens on slow feeds (1.5 mm/s) where the
-hot spot lags the truth for seconds (``bench/align.py``, docs/import.md).
+it does not see a model that fits a wrong offset well, as on one of 8 unseen ribs (3.5 mm/s) in
+``bench/align.py`` (docs/import.md); on a slow feed (1.5 mm/s), where the hot spot lags the truth for
+seconds, it does grow to the size of the error.
 """
 
 from __future__ import annotations
