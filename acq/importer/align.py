@@ -48,8 +48,8 @@ class Alignment:
     frames_used: int
 
     def to_dict(self) -> dict:
-        return {"method": "onset of cutting (force rise vs IR hot spot, refined by a fit after the cut settles)", "offset_s": self.offset_ns / 1e9,
-                "uncertainty_s": self.uncertainty_s, "force_onset_ns": self.force_onset_ns,
+        return {"method": "onset of cutting (force rise vs IR hot spot, refined by a fit after the cut settles)",
+                "offset_s": self.offset_ns / 1e9, "uncertainty_s": self.uncertainty_s, "force_onset_ns": self.force_onset_ns,
                 "ir_onset_own_clock_ns": self.ir_onset_ns, "frames_used": self.frames_used}
 
 
@@ -119,25 +119,25 @@ def _profile(grid, t_ns, dy, keep, env_t, basis) -> np.ndarray:
     return out
 
 
-def _search(coarse_grid, step_s, t_ns, dy, keep, env_t, basis, passes: int = 2):
-    """(best offset [s], its profile half width [s], the frame pairs kept) on ``coarse_grid``, refined on a
-    ``step_s`` grid around its minimum; a second pass drops the pairs the first could not explain."""
+def _search(coarse_grid, step_s, t_ns, dy, env_t, basis) -> tuple[float, float]:
+    """(best offset [s], its profile half width [s]) on ``coarse_grid``, refined on a ``step_s`` grid around
+    its minimum; a second pass drops the frame pairs the first could not explain (splashes)."""
     coarse_step = float(coarse_grid[1] - coarse_grid[0]) if len(coarse_grid) > 1 else step_s
-    for _ in range(passes):
+    keep = np.ones(len(dy), bool)
+    for _ in range(2):
         res_c = _profile(coarse_grid, t_ns, dy, keep, env_t, basis)
         centre = coarse_grid[int(np.argmin(res_c))]
         grid = np.arange(centre - 2 * coarse_step, centre + 2 * coarse_step + step_s / 2, step_s)
         res = _profile(grid, t_ns, dy, keep, env_t, basis)
         best = int(np.argmin(res))
-        if passes > 1:
-            r = dy - _fit(t_ns + grid[best] * 1e9, dy, keep, env_t, basis)
-            keep = keep & (np.abs(r) <= 4 * 1.4826 * np.median(np.abs(r[keep])) + 1e-9)
+        r = dy - _fit(t_ns + grid[best] * 1e9, dy, keep, env_t, basis)
+        keep = np.abs(r) <= 4 * 1.4826 * np.median(np.abs(r[keep])) + 1e-9
     sigma2 = res[best] / max(1, int(keep.sum()) - len(LAGS_S))
     r = (dy - _fit(t_ns + grid[best] * 1e9, dy, keep, env_t, basis))[keep]
     rho = float(np.corrcoef(r[:-1], r[1:])[0, 1]) if len(r) > 2 else 0.0
     sigma2 *= (1 + max(rho, 0.0)) / (1 - min(max(rho, 0.0), 0.9))  # fewer independent pairs (AR(1))
     inside = np.r_[grid[res <= res[best] + sigma2], coarse_grid[res_c <= res[best] + sigma2]]
-    return float(grid[best]), max(step_s, float(inside.max() - inside.min()) / 2), keep
+    return float(grid[best]), max(step_s, float(inside.max() - inside.min()) / 2)
 
 
 def estimate_offset(env_t: np.ndarray, env: np.ndarray, ir_t_own: np.ndarray, hot: np.ndarray, *,
@@ -169,6 +169,6 @@ def estimate_offset(env_t: np.ndarray, env: np.ndarray, ir_t_own: np.ndarray, ho
         raise DataError(f"cannot align force and IR: fewer than 10 frames from {settle_s:g} s after the onset "
                         "of cutting (a longer recording, or declare the offset or a trigger channel)")
     coarse_grid = np.arange(search_s[0], search_s[1] + coarse_step_s / 2, coarse_step_s)
-    best, unc, keep = _search(coarse_grid, step_s, t_use + coarse, dy, np.ones(len(dy), bool), env_t, basis)
+    best, unc = _search(coarse_grid, step_s, t_use + coarse, dy, env_t, basis)
     offset = coarse + int(round(best * 1e9))
-    return Alignment(offset, unc, int(env_t[i_f]), int(ir_t_own[i_h]), int(keep.sum()))
+    return Alignment(offset, unc, int(env_t[i_f]), int(ir_t_own[i_h]), int(use.sum()))
