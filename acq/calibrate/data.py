@@ -109,6 +109,9 @@ def load_trace(folder: str | Path) -> SessionTrace:
     tip, n = _kinematics(s, t0, m_ticks, twin)
     lab = label_session(s).frames.filter(label_ok=True)
     label_tick = (lab["t_ns_recorded"].to_numpy() - t0) / (TICK_S * 1e9)
+    radius = float(twin.get("cutter_radius_mm", 2.0))
+    keep = ~_leaving(label_tick, f_win, win_ticks, tip, radius)
+    lab, label_tick = lab.filter(keep), label_tick[keep]
     return SessionTrace(
         session_id=m.session_id, specimen_id=m.specimen["id"],
         transect=m.specimen.get("transect") if rig.get("name") == "twin" else None,
@@ -117,7 +120,7 @@ def load_trace(folder: str | Path) -> SessionTrace:
         tool_wear_mm3=float((m.protocol.get("tool") or {}).get("removed_mm3_at_start") or 0.0),
         burr_wear=bool((rig.get("profile") or {}).get("burr_wear", rig.get("name") != "twin")),
         air_noise_var=_air_noise(force, f_win, spec.window_samples, spec.hop_samples),
-        cutter_radius_mm=float(twin.get("cutter_radius_mm", 2.0)), flutes=int(twin.get("flutes", 2)))
+        cutter_radius_mm=radius, flutes=int(twin.get("flutes", 2)))
 
 
 def _kinematics(s, t0: int, m_ticks: int, twin: dict) -> tuple[np.ndarray, np.ndarray]:
@@ -141,6 +144,24 @@ def _irrigation(twin: dict) -> float:
         return 1.0
     return float(irrigation_attenuation(float(twin.get("irrigation_flow_ml_min", 20.0)),
                                         float(twin.get("irrigation_attenuation", 0.35))))
+
+
+def _leaving(label_tick: np.ndarray, f_win: np.ndarray, win_ticks: np.ndarray, tip_mm: np.ndarray,
+             radius_mm: float) -> np.ndarray:
+    """The labels taken while the burr leaves the bone: the last ``radius_mm`` of travel before each cut
+    ends (F_rms falls to the air level). The heat input then falls faster than the surface just cut
+    cools, so the hottest visible point is that trail, not the fresh surface whose rise the model gives.
+    """
+    level = max(1.0, 5 * float(np.median(f_win[: max(1, len(f_win) // 10)])))
+    cutting = f_win > level
+    ends = win_ticks[:-1, 1][cutting[:-1] & ~cutting[1:]]  # end of the last window above the air level
+    out = np.zeros(len(label_tick), bool)
+    step = np.linalg.norm(np.diff(tip_mm, axis=0), axis=1)
+    for end in ends:
+        speed = float(np.median(step[max(0, end - 50):max(1, end)])) / TICK_S  # mm/s before the end
+        span = radius_mm / max(speed, 0.1) / TICK_S
+        out |= (label_tick >= end - span) & (label_tick <= end + span)
+    return out
 
 
 def _air_noise(force: np.ndarray, f_win: np.ndarray, win: int, hop: int) -> np.ndarray | None:

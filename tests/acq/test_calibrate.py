@@ -119,3 +119,17 @@ def test_the_calibrated_twin_reproduces_held_out_sessions(calibrated):
         da = ta.dT[np.isin(np.round(ta.label_tick, 3), t_common)]
         db = tb.dT[np.isin(np.round(tb.label_tick, 3), t_common)]
         assert r_squared(da, db) >= 0.9
+
+
+def test_labels_taken_while_the_burr_leaves_the_bone_are_left_out():
+    from acq.calibrate.data import TICK_S, _leaving
+
+    ticks = np.arange(1000)
+    tip = np.c_[ticks * 4.0 * TICK_S, np.zeros(1000), np.zeros(1000)]  # 4 mm/s along x
+    starts = np.arange(0, 990, 5)
+    win_ticks = np.c_[starts, starts + 10]
+    f_win = np.where((win_ticks[:, 1] > 200) & (win_ticks[:, 1] <= 700), 15.0, 0.02)  # the cut ends at tick 700
+    labels = np.arange(0, 1000, 4.0)
+    out = _leaving(labels, f_win, win_ticks, tip, radius_mm=2.0)
+    # 2 mm at 4 mm/s = 0.5 s = 50 ticks either side of the end
+    assert np.array_equal(labels[out], labels[(labels >= 650) & (labels <= 750)])
