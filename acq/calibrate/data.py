@@ -148,9 +148,10 @@ def _irrigation(twin: dict) -> float:
 
 def _leaving(label_tick: np.ndarray, f_win: np.ndarray, win_ticks: np.ndarray, tip_mm: np.ndarray,
              radius_mm: float) -> np.ndarray:
-    """The labels taken while the burr leaves the bone: the last ``radius_mm`` of travel before each cut
-    ends (F_rms falls to the air level). The heat input then falls faster than the surface just cut
-    cools, so the hottest visible point is that trail, not the fresh surface whose rise the model gives.
+    """The labels taken while the burr leaves the bone: within ``radius_mm`` of travel of each cut's end
+    (the last F_rms window above the air level; either side, as a window blurs where the end is). The heat
+    input then falls faster than the surface just cut cools, so the hottest visible point is that trail,
+    not the fresh surface whose rise the model gives.
     """
     level = max(1.0, 5 * float(np.median(f_win[: max(1, len(f_win) // 10)])))
     cutting = f_win > level
