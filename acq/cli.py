@@ -280,7 +280,8 @@ def import_cmd(mapping, out, session_id, overwrite, template_kind):
     al = res.manifest.provenance.get("alignment", {}).get("thermal", {})
     if str(al.get("method", "")).startswith("onset"):
         err.print(f"IR clock offset estimated from the cut: {al['offset_s']:+.3f} s +/- {al['uncertainty_s']:.3f} s "
-                  "(statistical; declare a trigger channel or offset_s where the absolute offset matters)",
+                  "(statistical; where the absolute offset matters, declare a trigger channel, or "
+                  "clock = 'shared' with offset_s)",
                   highlight=False)
     click.echo(str(res.path))
 

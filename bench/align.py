@@ -12,7 +12,7 @@ The unit is the session, one per specimen (no repeats of one specimen); the erro
 estimate minus the injected offset). ``uncertainty_s`` is checked as well: the share of sessions whose
 error is within twice it.
 
-    PYTHONPATH=. python bench/align.py [--specimens rib-09,rib-10,...] [--feeds 2.5,3.5,...] [--seconds 12]
+    PYTHONPATH=. python bench/align.py [--specimens rib-17,rib-18,...] [--feeds 2.5,3.5,...] [--seconds 12]
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ from acq.importer import ImportConfig, run_import
 from acq.importer.export_fixture import ExportOptions, export_session
 from acq.recorder import RecordConfig, record
 
-SPECIMENS = "rib-09,rib-10,rib-11,rib-12,rib-13,rib-14,rib-15,rib-16"
+SPECIMENS = "rib-17,rib-18,rib-19,rib-20,rib-21,rib-22,rib-23,rib-24"
 FEEDS = "2.5,3.5,3.0,2.0,4.5,1.5,5.0,3.0"
 
 

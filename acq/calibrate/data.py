@@ -22,6 +22,9 @@ from twin.thermal import irrigation_attenuation
 
 #: the twin's tick [s]: the model runs on this grid
 TICK_S = 0.01
+#: tip travel per tick below which the tool is held, not fed [mm] (0.1 mm/s), and the longest exit [s]
+MOVING_MM_PER_TICK = 0.001
+MAX_LEAVING_S = 2.0
 #: default origin of the bone frame in the robot base frame [m] (the twin rig's)
 DEFAULT_ORIGIN_M = (0.62, 0.0, 0.25)
 
@@ -45,7 +48,8 @@ class SessionTrace:
         Measured F_rms per window [N].
     label_tick : array (j,)
         Recorded time of each good IR label in ticks (fractional): the camera's configured latency is taken
-        off, the rest of its latency is fitted (``ir_latency_s``) for all sessions at once.
+        off, the rest of its latency is fitted (``ir_latency_s``) for all sessions at once. The labels
+        taken while the burr leaves the bone are left out (:func:`_leaving`).
     dT : array (j,)
         The labels' temperature rise [K].
     irrigation_scale : float
@@ -155,12 +159,16 @@ def _leaving(label_tick: np.ndarray, f_win: np.ndarray, win_ticks: np.ndarray, t
     """
     level = max(1.0, 5 * float(np.median(f_win[: max(1, len(f_win) // 10)])))
     cutting = f_win > level
-    ends = win_ticks[:-1, 1][cutting[:-1] & ~cutting[1:]]  # end of the last window above the air level
+    edge = np.flatnonzero(np.diff(cutting.astype(int)))
     out = np.zeros(len(label_tick), bool)
     step = np.linalg.norm(np.diff(tip_mm, axis=0), axis=1)
-    for end in ends:
-        speed = float(np.median(step[max(0, end - 50):max(1, end)])) / TICK_S  # mm/s before the end
-        span = radius_mm / max(speed, 0.1) / TICK_S
+    for i in edge[~cutting[edge + 1]]:  # the last window above the air level
+        start = edge[(edge < i) & cutting[edge + 1]]
+        lo, end = int(win_ticks[start[-1] + 1, 0]) if len(start) else 0, int(win_ticks[i, 1])
+        moving = step[lo:end][step[lo:end] > MOVING_MM_PER_TICK]  # the feed over the cut, holds left out
+        if not len(moving):
+            continue
+        span = min(radius_mm / (float(np.median(moving)) / TICK_S), MAX_LEAVING_S) / TICK_S
         out |= (label_tick >= end - span) & (label_tick <= end + span)
     return out
 

@@ -9,7 +9,7 @@ force magnitude over 256-sample blocks) at ``t + offset``.
    its noise and stays up for most of a second (a warm shank crossing the view is not a cut).
 2. That difference carries the hot spot's delay behind the force: at first the cut surface is in the
    shank's shadow and the hottest visible point is not yet the fresh surface (the labeller leaves out
-   the first 4 mm of travel for the same reason). Measured on the twin, 0.1-0.7 s at 2-5 mm/s.
+   the first 4 mm of travel for the same reason). Measured on the twin, 0.1-0.8 s at 1.5-5 mm/s.
 3. The fit of the frame-to-frame differences from ``settle_s`` after the force onset to the end, where
    the fresh surface is in view, corrects it: the offset on a 5 ms grid over ``search_s``, refined on a
    1 ms grid, twice (the second pass without the frame pairs the first could not explain).
@@ -17,9 +17,9 @@ force magnitude over 256-sample blocks) at ``t + offset``.
 The uncertainty is the half width of the offsets whose residual is within one noise variance of the
 best (a profile likelihood, delta chi^2 = 1; the variance scaled up by (1 + rho) / (1 - rho) for
 residuals with lag-one correlation rho > 0), on both grids, at least the 1 ms step. It is statistical:
-it does not see a model that fits a wrong offset well, as on one of 8 unseen ribs (3.5 mm/s) in
-``bench/align.py`` (docs/import.md); on a slow feed (1.5 mm/s), where the hot spot lags the truth for
-seconds, it does grow to the size of the error.
+it does not see a model that fits a wrong offset well, as on one of the 8 ribs of ``bench/align.py``
+(3.0 mm/s, 585 ms off; docs/import.md); on a slow feed (1.5 mm/s), where the hot spot lags the truth for
+seconds, it grows to hundreds of ms.
 """
 
 from __future__ import annotations
@@ -84,13 +84,14 @@ def hot_spot(frames: Iterator[np.ndarray], raw_per_kelvin: float) -> np.ndarray:
     return np.asarray(out)
 
 
-def _onset(values: np.ndarray, floor: float, n_pre: int, hold: int = 1) -> int | None:
+def _onset(values: np.ndarray, floor: float, n_pre: int, hold_samples: int = 1) -> int | None:
     """First index above the pre-cut level by ``floor`` and 6 noise sigmas that stays above on at least
-    80 % of the ``hold`` samples from it and is still rising by as much ``hold`` samples later (a cut's
+    80 % of the ``hold_samples`` from it and is still rising by as much ``hold_samples`` later (a cut's
     hot spot grows; a warm shank crossing the view gives a step that does not)."""
     base = np.median(values[:n_pre])
     noise = 1.4826 * np.median(np.abs(values[:n_pre] - base)) + 1e-12
     above = values - base > max(floor, 6 * noise)
+    hold = min(hold_samples, len(values))
     if hold > 1:
         share = np.convolve(above.astype(float), np.ones(hold), "full")[hold - 1:] / hold
         ahead = np.r_[values[hold:], np.full(hold, values[-1])]
@@ -124,19 +125,21 @@ def _search(coarse_grid, step_s, t_ns, dy, env_t, basis) -> tuple[float, float]:
     its minimum; a second pass drops the frame pairs the first could not explain (splashes)."""
     coarse_step = float(coarse_grid[1] - coarse_grid[0]) if len(coarse_grid) > 1 else step_s
     keep = np.ones(len(dy), bool)
-    for _ in range(2):
+    for last in (False, True):
         res_c = _profile(coarse_grid, t_ns, dy, keep, env_t, basis)
         centre = coarse_grid[int(np.argmin(res_c))]
         grid = np.arange(centre - 2 * coarse_step, centre + 2 * coarse_step + step_s / 2, step_s)
         res = _profile(grid, t_ns, dy, keep, env_t, basis)
         best = int(np.argmin(res))
         r = dy - _fit(t_ns + grid[best] * 1e9, dy, keep, env_t, basis)
-        keep = np.abs(r) <= 4 * 1.4826 * np.median(np.abs(r[keep])) + 1e-9
-    sigma2 = res[best] / max(1, int(keep.sum()) - len(LAGS_S))
-    r = (dy - _fit(t_ns + grid[best] * 1e9, dy, keep, env_t, basis))[keep]
-    rho = float(np.corrcoef(r[:-1], r[1:])[0, 1]) if len(r) > 2 else 0.0
-    sigma2 *= (1 + max(rho, 0.0)) / (1 - min(max(rho, 0.0), 0.9))  # fewer independent pairs (AR(1))
-    inside = np.r_[grid[res <= res[best] + sigma2], coarse_grid[res_c <= res[best] + sigma2]]
+        if not last:
+            keep = np.abs(r) <= 4 * 1.4826 * np.median(np.abs(r)) + 1e-9
+    sigma2 = res[best] / max(1, int(keep.sum()) - len(LAGS_S))  # on the pairs the profile was made of
+    r = r[keep]
+    rho = float(np.corrcoef(r[:-1], r[1:])[0, 1]) if len(r) > 2 and np.std(r) > 0 else 0.0
+    rho = min(max(rho, 0.0), 0.9) if np.isfinite(rho) else 0.0
+    sigma2 = max(sigma2, 1e-18) * (1 + rho) / (1 - rho)  # fewer independent pairs (AR(1) residuals)
+    inside = np.r_[grid[res <= res[best] + sigma2], coarse_grid[res_c <= res[best] + sigma2], grid[best]]
     return float(grid[best]), max(step_s, float(inside.max() - inside.min()) / 2)
 
 
@@ -153,9 +156,11 @@ def estimate_offset(env_t: np.ndarray, env: np.ndarray, ir_t_own: np.ndarray, ho
     the force onset to the end, where the hottest visible point is the fresh cut surface. Raises
     DataError when either stream shows no onset of cutting or too few frames follow it.
     """
+    if not search_s[0] < search_s[1]:
+        raise ValueError(f"search_s must be (low, high) with low < high, got {search_s}")
     fps = 1e9 / float(np.median(np.diff(ir_t_own))) if len(ir_t_own) > 1 else 1.0
     i_f = _onset(env, force_floor_n, max(4, len(env) // 20))
-    i_h = _onset(hot, hot_floor_k, max(3, min(len(hot) // 10, 25)), hold=max(1, int(round(fps))))
+    i_h = _onset(hot, hot_floor_k, max(3, min(len(hot) // 10, 25)), hold_samples=max(1, int(round(fps))))
     if i_f is None or i_h is None:
         which = "force" if i_f is None else "IR hot spot"
         raise DataError(f"cannot align force and IR: no onset of cutting in the {which}; declare the offset "
