@@ -78,6 +78,7 @@ class SessionTrace:
     air_noise_var: np.ndarray | None
     cutter_radius_mm: float = 2.0
     flutes: int = 2
+    labels_left_out: int = 0  # good labels taken while the burr left the bone (:func:`_leaving`)
 
     def replay(self, spec: Specimen) -> PathKinematics:
         """The removal map of ``spec`` replayed along this session's path."""
@@ -124,7 +125,7 @@ def load_trace(folder: str | Path) -> SessionTrace:
         tool_wear_mm3=float((m.protocol.get("tool") or {}).get("removed_mm3_at_start") or 0.0),
         burr_wear=bool((rig.get("profile") or {}).get("burr_wear", rig.get("name") != "twin")),
         air_noise_var=_air_noise(force, f_win, spec.window_samples, spec.hop_samples),
-        cutter_radius_mm=radius, flutes=int(twin.get("flutes", 2)))
+        cutter_radius_mm=radius, flutes=int(twin.get("flutes", 2)), labels_left_out=int((~keep).sum()))
 
 
 def _kinematics(s, t0: int, m_ticks: int, twin: dict) -> tuple[np.ndarray, np.ndarray]:

@@ -191,8 +191,9 @@ def report_lines(res: CalibrationResult) -> list[str]:
         lines.append(f"{e.name:<24} {e.value:>11.5g} [{e.lo:>11.5g}, {e.hi:>11.5g}]  {e.unit}")
     n_f = sum(len(t.f_rms) for t in res.traces)
     n_t = sum(len(t.dT) for t in res.traces)
+    n_out = sum(t.labels_left_out for t in res.traces)
     lines.append(f"R^2 force (F_rms, {n_f} windows) {res.r2_force:.4f}; R^2 dT ({n_t} labels) {res.r2_dT:.4f}; "
-                 f"{len(res.traces)} sessions")
+                 f"{len(res.traces)} sessions; {n_out} labels taken as the burr left the bone left out")
     return lines
 
 

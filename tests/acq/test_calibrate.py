@@ -104,6 +104,7 @@ def test_twin_calibrate_recovers_every_constant_within_5_percent(calibrated):
     assert abs(errors[worst]) < 0.05, errors
     out = calibrated["stdout"]
     assert "hardness_cancellous" in out and "95 % interval" in out and "R^2 force" in out
+    assert "0 labels taken as the burr left the bone left out" in out  # 6 s cuts end inside the bone
     assert (calibrated["root"] / "fit.png").stat().st_size > 10_000
 
 
