@@ -89,7 +89,7 @@ def load_trace(folder: str | Path) -> SessionTrace:
     """Read one session folder into a :class:`SessionTrace`; ``DataError`` names what is missing."""
     from features import FeatureSpec
     from features.force import f_rms
-    from labeling import label_session
+    from labeling import LabelConfig, label_session
 
     try:
         s = open_session(folder)
@@ -115,7 +115,7 @@ def load_trace(folder: str | Path) -> SessionTrace:
     lab = label_session(s).frames.filter(label_ok=True)
     label_tick = (lab["t_ns_recorded"].to_numpy() - t0) / (TICK_S * 1e9)
     radius = float(twin.get("cutter_radius_mm", 2.0))
-    keep = ~_leaving(label_tick, f_win, win_ticks, tip, radius)
+    keep = ~_leaving(label_tick, f_win, win_ticks, tip, radius, LabelConfig().cutting_force_n)
     lab, label_tick = lab.filter(keep), label_tick[keep]
     return SessionTrace(
         session_id=m.session_id, specimen_id=m.specimen["id"],
@@ -152,13 +152,14 @@ def _irrigation(twin: dict) -> float:
 
 
 def _leaving(label_tick: np.ndarray, f_win: np.ndarray, win_ticks: np.ndarray, tip_mm: np.ndarray,
-             radius_mm: float) -> np.ndarray:
+             radius_mm: float, cutting_force_n: float) -> np.ndarray:
     """The labels taken while the burr leaves the bone: within ``radius_mm`` of travel of each cut's end
-    (the last F_rms window above the air level; either side, as a window blurs where the end is). The heat
+    (the last F_rms window above the labeller's cutting level ``cutting_force_n`` [N] and 5x the air level;
+    either side, as a window blurs where the end is). The heat
     input then falls faster than the surface just cut cools, so the hottest visible point is that trail,
     not the fresh surface whose rise the model gives.
     """
-    level = max(1.0, 5 * float(np.median(f_win[: max(1, len(f_win) // 10)])))
+    level = max(cutting_force_n, 5 * float(np.median(f_win[: max(1, len(f_win) // 10)])))
     cutting = f_win > level
     edge = np.flatnonzero(np.diff(cutting.astype(int)))
     out = np.zeros(len(label_tick), bool)

@@ -90,12 +90,13 @@ def _onset(values: np.ndarray, floor: float, n_pre: int, hold_samples: int = 1) 
     hot spot grows; a warm shank crossing the view gives a step that does not)."""
     base = np.median(values[:n_pre])
     noise = 1.4826 * np.median(np.abs(values[:n_pre] - base)) + 1e-12
-    above = values - base > max(floor, 6 * noise)
+    thr = max(floor, 6 * noise)
+    above = values - base > thr
     hold = min(hold_samples, len(values))
     if hold > 1:
         share = np.convolve(above.astype(float), np.ones(hold), "full")[hold - 1:] / hold
         ahead = np.r_[values[hold:], np.full(hold, values[-1])]
-        above &= (share >= 0.8) & (ahead - values > max(floor, 6 * noise))
+        above &= (share >= 0.8) & (ahead - values > thr)
     return int(np.argmax(above)) if above.any() else None
 
 

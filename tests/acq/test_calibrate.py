@@ -131,7 +131,7 @@ def test_labels_taken_while_the_burr_leaves_the_bone_are_left_out():
     win_ticks = np.c_[starts, starts + 10]
     f_win = np.where((win_ticks[:, 1] > 200) & (win_ticks[:, 1] <= 700), 15.0, 0.02)  # the cut ends at tick 700
     labels = np.arange(0, 1000, 4.0)
-    out = _leaving(labels, f_win, win_ticks, tip, radius_mm=2.0)
+    out = _leaving(labels, f_win, win_ticks, tip, radius_mm=2.0, cutting_force_n=1.0)
     # 2 mm at 4 mm/s = 0.5 s = 50 ticks either side of the end
     assert np.array_equal(labels[out], labels[(labels >= 650) & (labels <= 750)])
 
@@ -145,5 +145,5 @@ def test_a_hold_before_the_exit_does_not_stretch_what_is_left_out():
     win_ticks = np.c_[starts, starts + 10]
     f_win = np.where((win_ticks[:, 1] > 200) & (win_ticks[:, 1] <= 700), 15.0, 0.02)
     labels = np.arange(0, 1000, 4.0)
-    out = _leaving(labels, f_win, win_ticks, tip, radius_mm=2.0)
+    out = _leaving(labels, f_win, win_ticks, tip, radius_mm=2.0, cutting_force_n=1.0)
     assert np.array_equal(labels[out], labels[(labels >= 650) & (labels <= 750)])  # the feed of the cut, 4 mm/s
