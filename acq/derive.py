@@ -29,7 +29,7 @@ from schemas import tables as S
 from schemas import topics as T
 from schemas.rig import AUDIO_CHANNEL, FORCE_CHANNELS
 
-from .spool import TableSpool, row_group_size
+from .spool import TableSpool, parquet_options, row_group_size
 from .tare import ForceTare, tare_offsets
 
 
@@ -390,7 +390,7 @@ def write_tables(folder: Path, tables: dict[str, pa.Table], *, threads: int = 3)
     def write(name: str, table: pa.Table) -> str:
         final = Path(folder) / f"{name}.parquet"
         tmp = final.with_name(f".{final.name}.tmp-{os.getpid()}")
-        pq.write_table(table, tmp, compression="zstd", row_group_size=row_group_size(name))
+        pq.write_table(table, tmp, row_group_size=row_group_size(name), **parquet_options(table.schema))
         os.replace(tmp, final)
         return final.name
 

@@ -26,6 +26,21 @@ def row_group_size(table: str) -> int:
     return {"ir": 64, "force": 1 << 18, "audio": 1 << 18}.get(table, 1 << 20)
 
 
+def parquet_options(schema: pa.Schema) -> dict:
+    """Keyword arguments of ``pyarrow.parquet.write_table`` / ``ParquetWriter`` for a session table: zstd;
+    the clock and counter columns (int64 ``*_ns``, ``frame_index``), which only grow, delta-encoded
+    (``DELTA_BINARY_PACKED``) instead of dictionary-encoded; the rest as pyarrow's defaults (dictionary
+    where it pays, a float32 of int16 codes has at most 65,536 values).
+
+    The delta encoding halves force.parquet and shrinks audio.parquet about 7x, and takes about half and
+    a fifth of their encoding time (``bench/import.py``, docs/import.md); every Parquet reader reads it.
+    """
+    delta = [f.name for f in schema if pa.types.is_int64(f.type) and (f.name.endswith("_ns") or f.name == "frame_index")]
+    rest = [f.name for f in schema if f.name not in delta]
+    return {"compression": "zstd", "use_dictionary": rest,
+            "column_encoding": dict.fromkeys(delta, "DELTA_BINARY_PACKED")}
+
+
 class TableSpool:
     """Rows of one table appended in batches and written to ``path`` in row groups of ``row_group``.
 
@@ -50,7 +65,7 @@ class TableSpool:
         self.rows = 0
         self._batches: list[pa.RecordBatch] = []
         self._buffered = 0
-        self._writer = pq.ParquetWriter(self.tmp, schema, compression="zstd")
+        self._writer = pq.ParquetWriter(self.tmp, schema, **parquet_options(schema))
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix=f"spool-{self.path.stem}")
         self._queued: deque[Future] = deque()
         self._closed = False

@@ -59,6 +59,9 @@ def _check(frame: np.ndarray, i: int, shape: tuple[int, int], where: str) -> np.
 
 
 def _tiff(m: ThermalMap) -> FrameSource:
+    """Page headers are read once, before anything is written, so a mismatch is found first. Pages stored
+    as they are (uncompressed, contiguous 16-bit: what radiometric cameras and ``tifffile`` write) are then
+    read through one ``numpy.memmap`` at the offsets their headers give; other pages through ``tifffile``."""
     try:
         tif = tifffile.TiffFile(m.file)
         pages = tif.pages
@@ -67,13 +70,30 @@ def _tiff(m: ThermalMap) -> FrameSource:
         raise DataError(f"{m.file}: not a readable TIFF stack ({exc})") from None
     shape = tuple(first.shape[:2])
     n = len(pages)
-    for i in range(n):  # page headers only: a mismatch is found before anything is written
-        p = tuple(pages[i].shape)
+    offsets = np.empty(n, np.int64)
+    direct = True
+    for i in range(n):
+        page = pages[i]
+        p = tuple(page.shape)
         if p != shape:
             tif.close()
             raise DataError(f"{m.file}: mismatched frame sizes: page {i} is {p[-1]}x{p[0]}, "
                             f"page 0 is {shape[1]}x{shape[0]}")
-    return FrameSource(n, shape[0], shape[1], lambda i: _check(pages[i].asarray(), i, shape, str(m.file)), tif.close)
+        if direct and page.is_final and page.is_contiguous and page.dtype == np.uint16:
+            offsets[i] = page.dataoffsets[0]
+        else:
+            direct = False
+    if not direct:
+        return FrameSource(n, shape[0], shape[1], lambda i: _check(pages[i].asarray(), i, shape, str(m.file)),
+                           tif.close)
+    dtype, size = np.dtype(f"{tif.byteorder}u2"), shape[0] * shape[1]
+    tif.close()
+    mm = np.memmap(m.file, dtype=np.uint8, mode="r")
+
+    def read(i: int) -> np.ndarray:
+        return mm[offsets[i]:offsets[i] + 2 * size].view(dtype).reshape(shape).astype(np.uint16)
+
+    return FrameSource(n, shape[0], shape[1], read)
 
 
 def _y16(m: ThermalMap) -> FrameSource:

@@ -165,3 +165,25 @@ def test_hdf5_and_tiff_frame_stacks(tmp_path):
     (tmp_path / "not.tif").write_bytes(b"not a tiff at all")
     with pytest.raises(DataError, match="not a readable TIFF stack"):
         open_frames(ThermalMap("tiff", tmp_path / "not.tif"))
+
+
+@pytest.mark.parametrize("kw", [{}, {"byteorder": ">"}, {"compression": "zlib"}, {"tile": (16, 16)}],
+                         ids=["plain", "big-endian", "zlib", "tiled"])
+def test_tiff_stack_read_as_stored(tmp_path, kw):
+    """Plain pages are read through a memmap at their header's offsets, the rest through tifffile: the
+    frames are the same either way (a multi-page stack of separately written pages, as a camera's)."""
+    rng = np.random.default_rng(3)
+    frames = rng.integers(0, 65535, size=(5, 32, 48), dtype=np.uint16)
+    tif = tmp_path / "ir.tif"
+    byteorder = kw.pop("byteorder", "<")
+    with tifffile.TiffWriter(tif, byteorder=byteorder) as w:
+        for fr in frames:
+            w.write(fr, **kw)
+    src = open_frames(ThermalMap("tiff", tif))
+    try:
+        got = [src.read(i) for i in (4, 0, 2)]  # any order
+        for g, i in zip(got, (4, 0, 2)):
+            assert g.dtype == np.uint16 and g.dtype.isnative
+            np.testing.assert_array_equal(g, frames[i])
+    finally:
+        src.close()
