@@ -3,7 +3,8 @@
 Lifecycle (after foxglove's ``mcap`` writer): ``start()`` opens the file and the thread, ``add_*``
 enqueue, ``finish()`` drains the queue and writes the summary. It is a context manager, so nothing is
 left to ``__del__``. Chunks are zstd-compressed and closed at least every ``flush_every_s`` of session
-time, so a killed recorder leaves a file that ``acq recover`` reads up to about that much before the end.
+time, so a killed recorder leaves a file that ``acq recover`` reads up to about that much before the end
+(``flush_every_s=None``: by size only, for a file that is written whole or not at all, as an import's).
 
 A loop on a virtual clock (no idle time) starts the writer with ``threaded=False`` and calls ``pump()``
 after its ticks: encoding and chunk compression then never run beside a tick. (With the thread, the
@@ -69,12 +70,12 @@ class NullWriter:
 
 
 class McapSessionWriter:
-    def __init__(self, path: Path, *, chunk_size: int = 1 << 20, flush_every_s: float = 0.5,
+    def __init__(self, path: Path, *, chunk_size: int = 1 << 20, flush_every_s: float | None = 0.5,
                  queue_blocks: int = 256, threaded: bool = True, collect: bool = False):
         self.path = Path(path)
         self.collected: TableCollector | None = TableCollector() if collect else None
         self.chunk_size = chunk_size
-        self.flush_every_ns = int(flush_every_s * 1e9)
+        self.flush_every_ns = None if flush_every_s is None else int(flush_every_s * 1e9)
         self.threaded = threaded
         # unthreaded, nothing drains the queue but pump(): it must not block the producer
         self._queue: queue.Queue = queue.Queue(maxsize=queue_blocks if threaded else 0)
@@ -218,7 +219,9 @@ class McapSessionWriter:
     def _process(self, item) -> None:
         try:
             self._handle(item)
-            if self._last_flush_ns is None:
+            if self.flush_every_ns is None:
+                pass
+            elif self._last_flush_ns is None:
                 self._last_flush_ns = self._last_t_ns
             elif self._last_t_ns - self._last_flush_ns >= self.flush_every_ns:
                 self._mcap.flush()

@@ -40,6 +40,9 @@ class ImportConfig:
     block_s: float = 1.0  # DAQ seconds per MCAP block
 
 
+IMPORT_CHUNK_BYTES = 4 << 20  # raw.mcap's chunk size for an import (a recording's is 1 MiB)
+
+
 @dataclass
 class ImportResult:
     path: Path
@@ -82,7 +85,10 @@ def write_session(folder: Path, m: Mapping, src: Sources, sid: str, block_s: flo
     daq = src.daq
     t0 = daq.t_first_ns
     t_stop = int(daq.sample_t_ns(np.array([daq.n_samples]))[0])
-    writer = McapSessionWriter(folder / MCAP_NAME, threaded=False, collect=True)
+    # chunks of 4 MiB closed by size alone: the import is written whole or removed, so no chunk needs closing
+    # early for a recovery, and fewer, larger chunks cost less to close (docs/import.md)
+    writer = McapSessionWriter(folder / MCAP_NAME, threaded=False, collect=True, chunk_size=IMPORT_CHUNK_BYTES,
+                               flush_every_s=None)
     writer.collected.stream_to(folder, daq_t_first_ns=t0, audio_scale=audio_scale(devices(m, src)))
     try:
         # the sources' SHA-256 on the second core while the streams are written (hashlib releases the GIL)

@@ -58,3 +58,21 @@ def test_tables_collected_while_writing_equal_those_read_back_from_the_file(twin
         assert written.equals(table), name
     assert m.counters["samples"] == back.counts
     assert m.devices["daq"]["tare"] == back.force_tare
+
+
+def _chunk_count(path):
+    with open(path, "rb") as fh:
+        return len(make_reader(fh).get_summary().chunk_indexes)
+
+
+def test_chunks_close_by_session_time_or_by_size_alone(tmp_path):
+    """A recording's chunks close every ``flush_every_s`` of session time (what ``acq recover`` can read
+    after a crash); with ``flush_every_s=None`` (an import, written whole or removed) only by size."""
+    for name, every in (("timed", 0.5), ("by-size", None)):
+        with McapSessionWriter(tmp_path / f"{name}.mcap", threaded=False, flush_every_s=every) as w:
+            for i in range(40):  # 40 events over 3.9 s of session time, a few hundred bytes in all
+                w.add_event(i * 100_000_000, f"e{i}")
+                w.pump()
+        assert _events(tmp_path / f"{name}.mcap") == [(i * 100_000_000, f"e{i}") for i in range(40)]
+    assert _chunk_count(tmp_path / "timed.mcap") >= 7  # 3.9 s / 0.5 s
+    assert _chunk_count(tmp_path / "by-size.mcap") == 1
