@@ -27,7 +27,7 @@ from acq.importer import ImportConfig, run_import
 from acq.importer.export_fixture import ExportOptions, export_session
 from acq.recorder import RecordConfig, record
 
-SPECIMENS = "rib-17,rib-18,rib-19,rib-20,rib-21,rib-22,rib-23,rib-24"
+SPECIMENS = "rib-25,rib-26,rib-27,rib-28,rib-29,rib-30,rib-31,rib-32"  # ids no development run used
 FEEDS = "2.5,3.5,3.0,2.0,4.5,1.5,5.0,3.0"
 
 
@@ -40,7 +40,9 @@ def measure(specimen: str, v_f: float, seed: int, seconds: float, work: Path) ->
     al = a.provenance["alignment"]["thermal"]
     onset_only = (al["force_onset_ns"] - al["ir_onset_own_clock_ns"]) / 1e9
     return {"specimen": specimen, "v_f": v_f, "injected_s": offset, "onset_err_s": -onset_only - offset,
-            "fit_err_s": -al["offset_s"] - offset, "unc_s": al["uncertainty_s"]}
+            "fit_err_s": -al["offset_s"] - offset, "unc_s": al["uncertainty_s"], "consistent": al["consistent"],
+            "unbounded_err_s": -al.get("unbounded_offset_s", al["offset_s"]) - offset,
+            "unbounded_unc_s": al.get("unbounded_uncertainty_s", al["uncertainty_s"])}
 
 
 def main() -> None:
@@ -60,15 +62,22 @@ def main() -> None:
             r = rows[-1]
             print(f"{sp:10s} v_f {vf:3.1f} mm/s  injected {r['injected_s']:+.3f} s  onset difference error "
                   f"{r['onset_err_s'] * 1e3:+8.1f} ms  fitted error {r['fit_err_s'] * 1e3:+8.1f} ms  "
-                  f"(uncertainty {r['unc_s'] * 1e3:.1f} ms)", flush=True)
+                  f"(uncertainty {r['unc_s'] * 1e3:.1f} ms)" + ("" if r["consistent"] else
+                  f"  broke the physical window: unbounded fit {r['unbounded_err_s'] * 1e3:+.1f} ms "
+                  f"(+/- {r['unbounded_unc_s'] * 1e3:.1f} ms)"), flush=True)
     on = np.abs([r["onset_err_s"] for r in rows]) * 1e3
+    unb = np.abs([r["unbounded_err_s"] for r in rows]) * 1e3
     fit = np.abs([r["fit_err_s"] for r in rows]) * 1e3
-    within = np.mean([abs(r["fit_err_s"]) <= 2 * r["unc_s"] for r in rows])
-    print(f"\n{len(rows)} specimens | onset difference | fitted | ratio")
-    print(f"median |error| | {np.median(on):.1f} ms | {np.median(fit):.1f} ms | {np.median(on) / np.median(fit):.1f}x")
-    print(f"max |error| | {on.max():.1f} ms | {fit.max():.1f} ms | {on.max() / fit.max():.1f}x")
-    print(f"within 10 ms | {np.mean(on <= 10):.2f} | {np.mean(fit <= 10):.2f} |")
-    print(f"fitted error within 2 x uncertainty: {within:.2f}")
+    cover = lambda e, u: int(sum(abs(r[e]) <= 2 * r[u] for r in rows))  # noqa: E731
+    print(f"\n{len(rows)} specimens | onset difference | fit, no window | fit in the physical window (acq import)")
+    print(f"median |error| | {np.median(on):.1f} ms | {np.median(unb):.1f} ms | {np.median(fit):.1f} ms")
+    print(f"max |error| | {on.max():.1f} ms | {unb.max():.1f} ms | {fit.max():.1f} ms")
+    for lim in (10, 30):
+        print(f"within {lim} ms | {int(np.sum(on <= lim))} | {int(np.sum(unb <= lim))} | {int(np.sum(fit <= lim))}")
+    print(f"error within 2 x its uncertainty | | {cover('unbounded_err_s', 'unbounded_unc_s')} | "
+          f"{cover('fit_err_s', 'unc_s')}")
+    print(f"flagged as breaking the window: {sum(not r['consistent'] for r in rows)}; median |error| ratio onset "
+          f"difference / acq import {np.median(on) / np.median(fit):.1f}x")
 
 
 if __name__ == "__main__":

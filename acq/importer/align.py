@@ -14,11 +14,18 @@ force magnitude over 256-sample blocks) at ``t + offset``.
    the fresh surface is in view, corrects it: the offset on a 5 ms grid over ``search_s``, refined on a
    1 ms grid, twice (the second pass without the frame pairs the first could not explain).
 
+4. Two facts of physics bound the answer: heat is not seen before the burr touches the bone (the hot
+   spot rises no earlier than one frame before the force), and once the burr has left it nothing heats
+   (the hot spot's peak comes no later than one frame after the force has ended, for a cut that ends
+   with cooling in the recording). A fit outside that window has fitted the wrong thing (on the twin, a
+   ragged exit or a splash covering the spot); the offset is then the best inside the window, its
+   uncertainty at least half the window, and ``consistent`` is False.
+
 The uncertainty is the half width of the offsets whose residual is within one noise variance of the
 best (a profile likelihood, delta chi^2 = 1; the variance scaled up by (1 + rho) / (1 - rho) for
 residuals with lag-one correlation rho > 0), on both grids, at least the 1 ms step. It is statistical:
-it does not see a model that fits a wrong offset well, as on one of the 8 ribs of ``bench/align.py``
-(3.0 mm/s, 585 ms off; docs/import.md); on a slow feed (1.5 mm/s), where the hot spot lags the truth for
+inside the window it does not see a model that fits a wrong offset well (tens of ms on some ribs of
+``bench/align.py``, docs/import.md); on a slow feed (1.5 mm/s), where the hot spot lags the truth for
 seconds, it grows to hundreds of ms.
 """
 
@@ -46,11 +53,21 @@ class Alignment:
     force_onset_ns: int
     ir_onset_ns: int
     frames_used: int
+    consistent: bool = True  # False: the best fit broke the physical window and was replaced (module doc)
+    window_s: tuple[float, float] = (float("-inf"), float("inf"))  # offsets the physics allows [s]
+    unbounded: tuple[int, float] | None = None  # the fit's own (offset_ns, uncertainty_s) when it broke the window
 
     def to_dict(self) -> dict:
-        return {"method": "onset of cutting (force rise vs IR hot spot, refined by a fit after the cut settles)",
-                "offset_s": self.offset_ns / 1e9, "uncertainty_s": self.uncertainty_s, "force_onset_ns": self.force_onset_ns,
-                "ir_onset_own_clock_ns": self.ir_onset_ns, "frames_used": self.frames_used}
+        out = {"method": "onset of cutting (force rise vs IR hot spot, refined by a fit after the cut settles)",
+               "offset_s": self.offset_ns / 1e9, "uncertainty_s": self.uncertainty_s,
+               "force_onset_ns": self.force_onset_ns, "ir_onset_own_clock_ns": self.ir_onset_ns,
+               "frames_used": self.frames_used, "consistent": self.consistent,
+               "window_s": [v if np.isfinite(v) else None for v in self.window_s]}
+        if not self.consistent:
+            out["unbounded_offset_s"], out["unbounded_uncertainty_s"] = self.unbounded[0] / 1e9, self.unbounded[1]
+            out["note"] = ("the best fit put the hot spot before the force or its peak after the cut; the offset is "
+                           "the best the physics allows, uncertain by half that window")
+        return out
 
 
 def force_envelope(blocks: Iterable[tuple[int, np.ndarray]], fxyz_idx: np.ndarray, scale: np.ndarray, t_of,
@@ -84,20 +101,42 @@ def hot_spot(frames: Iterator[np.ndarray], raw_per_kelvin: float) -> np.ndarray:
     return np.asarray(out)
 
 
+def _above(values: np.ndarray, floor: float, n_pre: int) -> tuple[np.ndarray, float]:
+    """(where ``values`` are above their pre-cut level by ``floor`` and 6 noise sigmas, that threshold)."""
+    base = np.median(values[:n_pre])
+    noise = 1.4826 * np.median(np.abs(values[:n_pre] - base)) + 1e-12
+    thr = max(floor, 6 * noise)
+    return values - base > thr, thr
+
+
 def _onset(values: np.ndarray, floor: float, n_pre: int, hold_samples: int = 1) -> int | None:
     """First index above the pre-cut level by ``floor`` and 6 noise sigmas that stays above on at least
     80 % of the ``hold_samples`` from it and is still rising by as much ``hold_samples`` later (a cut's
     hot spot grows; a warm shank crossing the view gives a step that does not)."""
-    base = np.median(values[:n_pre])
-    noise = 1.4826 * np.median(np.abs(values[:n_pre] - base)) + 1e-12
-    thr = max(floor, 6 * noise)
-    above = values - base > thr
+    above, thr = _above(values, floor, n_pre)
     hold = min(hold_samples, len(values))
     if hold > 1:
         share = np.convolve(above.astype(float), np.ones(hold), "full")[hold - 1:] / hold
         ahead = np.r_[values[hold:], np.full(hold, values[-1])]
         above &= (share >= 0.8) & (ahead - values > thr)
     return int(np.argmax(above)) if above.any() else None
+
+
+def physical_window(env_t: np.ndarray, env_above: np.ndarray, ir_t: np.ndarray, hot: np.ndarray, i_force: int,
+                    i_hot: int, fps: float) -> tuple[float, float]:
+    """Offsets [s] (added to the IR times ``ir_t`` already on the DAQ clock by the onset difference) that
+    the physics allows: the hot spot's onset no earlier than one frame before the force's; its peak no
+    later than one frame after the force's last sample above the cutting level, when the cut ended at
+    least a second before the envelope does and the peak is followed by a second of frames (else the
+    upper side is open)."""
+    frame = 1.0 / fps
+    lo = (float(env_t[i_force]) - float(ir_t[i_hot])) / 1e9 - frame
+    i_end = int(np.flatnonzero(env_above)[-1])
+    block_s = float(np.median(np.diff(env_t))) / 1e9
+    i_peak = int(np.argmax(hot))
+    ended = (env_t[-1] - env_t[i_end]) / 1e9 >= 1.0 and len(hot) - 1 - i_peak >= fps
+    hi = (float(env_t[i_end]) - float(ir_t[i_peak])) / 1e9 + frame + block_s if ended else float("inf")
+    return lo, hi
 
 
 def _design(t_ns: np.ndarray, env_t: np.ndarray, basis: list[np.ndarray]) -> np.ndarray:
@@ -160,7 +199,8 @@ def estimate_offset(env_t: np.ndarray, env: np.ndarray, ir_t_own: np.ndarray, ho
     if not search_s[0] < search_s[1]:
         raise ValueError(f"search_s must be (low, high) with low < high, got {search_s}")
     fps = 1e9 / float(np.median(np.diff(ir_t_own))) if len(ir_t_own) > 1 else 1.0
-    i_f = _onset(env, force_floor_n, max(4, len(env) // 20))
+    n_pre = max(4, len(env) // 20)
+    i_f = _onset(env, force_floor_n, n_pre)
     i_h = _onset(hot, hot_floor_k, max(3, min(len(hot) // 10, 25)), hold_samples=max(1, int(round(fps))))
     if i_f is None or i_h is None:
         which = "force" if i_f is None else "IR hot spot"
@@ -176,5 +216,17 @@ def estimate_offset(env_t: np.ndarray, env: np.ndarray, ir_t_own: np.ndarray, ho
                         "of cutting (a longer recording, or declare the offset or a trigger channel)")
     coarse_grid = np.arange(search_s[0], search_s[1] + coarse_step_s / 2, coarse_step_s)
     best, unc = _search(coarse_grid, step_s, t_use + coarse, dy, env_t, basis)
+    lo, hi = physical_window(env_t, _above(env, force_floor_n, n_pre)[0], ir_t_own + coarse, hot, i_f, i_h, fps)
+    consistent = lo <= best <= hi
+    unbounded = None if consistent else (coarse + int(round(best * 1e9)), unc)
+    inside = coarse_grid[(coarse_grid >= lo) & (coarse_grid <= hi)]
+    if not consistent and len(inside):
+        best, unc = _search(inside, step_s, t_use + coarse, dy, env_t, basis)
+        best = min(max(best, lo), hi)  # the refinement may step past the window's edge
+        unc = max(unc, (min(hi, search_s[1]) - max(lo, search_s[0])) / 2)
+    elif not consistent:  # the window lies outside the search: the estimate is at least that far off
+        unc = max(unc, lo - best if best < lo else best - hi)
     offset = coarse + int(round(best * 1e9))
-    return Alignment(offset, unc, int(env_t[i_f]), int(ir_t_own[i_h]), int(use.sum()))
+    window = (lo + coarse / 1e9, hi + coarse / 1e9)
+    return Alignment(offset, unc, int(env_t[i_f]), int(ir_t_own[i_h]), int(use.sum()), consistent, window,
+                     unbounded)

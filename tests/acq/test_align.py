@@ -2,8 +2,9 @@
 that says when the frames carry no timing."""
 
 import numpy as np
+import pytest
 
-from acq.importer.align import _onset, estimate_offset
+from acq.importer.align import _onset, estimate_offset, physical_window
 
 
 def test_a_warm_shank_step_is_not_an_onset_but_a_growing_hot_spot_is():
@@ -30,3 +31,57 @@ def test_frames_without_timing_give_an_estimate_that_says_so():
     hot = np.minimum(hot, 1.0)  # saturates before the fit's frames begin: flat from 3.2 s
     a = estimate_offset(env_t, env, ir_t, hot * 5.0)
     assert a.uncertainty_s >= 1.0  # nothing in the frames can tell one offset from another
+
+
+def test_the_physical_window_from_the_onsets_and_the_end_of_the_cut():
+    fps = 25.0
+    env_t = np.arange(0, 12_000_000_000, 5_000_000)  # 5 ms envelope blocks
+    above = (env_t >= 2_000_000_000) & (env_t < 8_000_000_000)  # cutting from 2 s to 8 s (last block 7.995 s)
+    ir_t = np.arange(0, 12_000_000_000, 40_000_000)
+    hot = np.exp(-((ir_t - 7.5e9) / 1e9) ** 2)  # peak at frame 187 (7.48 s), cooling after it
+    lo, hi = physical_window(env_t, above, ir_t, hot, int(np.argmax(above)), 60, fps)  # hot onset 2.4 s
+    assert lo == pytest.approx(2.0 - 2.4 - 0.04)  # onset no earlier than one frame before the force's
+    assert hi == pytest.approx(7.995 - 7.48 + 0.04 + 0.005)  # peak no later than a frame after the end
+    still_cutting = env_t >= 2_000_000_000  # the force never ends: the upper side is open
+    assert physical_window(env_t, still_cutting, ir_t, hot, 400, 60, fps)[1] == np.inf
+    late_peak = np.r_[hot[:-10], np.full(10, 2.0)]  # the peak in the last frames: no cooling seen yet
+    assert physical_window(env_t, above, ir_t, late_peak, 400, 60, fps)[1] == np.inf
+
+
+def _cut(offset_s=0.0):
+    """A 12 s cut (force 2-8 s) and a hot spot of a 1 s lag of it, hidden for the first 0.3 s of the cut
+    (the shank's shadow), its frames stamped on a clock ``offset_s`` behind the DAQ's."""
+    env_t = np.arange(0, 12_000_000_000, 5_000_000)
+    env = np.where((env_t >= 2e9) & (env_t < 8e9), 15.0, 0.02)
+    ir_t = np.arange(0, 12_000_000_000, 40_000_000)
+    dt = 0.005
+    y = np.zeros_like(env)
+    for k in range(1, len(env)):
+        y[k] = y[k - 1] + dt / 1.0 * (env[k] - y[k - 1])
+    hot = np.interp(ir_t / 1e9, env_t / 1e9, y) * 0.5 * (ir_t >= 2.3e9)
+    return env_t, env, ir_t - int(offset_s * 1e9), hot
+
+
+def test_a_fit_inside_the_window_is_kept_and_one_outside_it_is_replaced(monkeypatch):
+    env_t, env, ir_t, hot = _cut(offset_s=0.25)
+    a = estimate_offset(env_t, env, ir_t, hot)
+    assert a.consistent and abs(a.offset_ns / 1e9 - 0.25) < 0.005
+    assert a.window_s[0] <= a.offset_ns / 1e9 <= a.window_s[1]
+
+    import acq.importer.align as align
+
+    real = align._search
+    calls = []
+
+    def wrong_first(grid, *args):  # a fit that puts the hot spot 0.3 s before the force rises
+        calls.append((grid.min(), grid.max()))
+        return (-0.3, 0.004) if len(calls) == 1 else real(grid, *args)
+
+    monkeypatch.setattr(align, "_search", wrong_first)
+    b = estimate_offset(env_t, env, ir_t, hot)
+    lo, hi = b.window_s
+    assert not b.consistent and "note" in b.to_dict()
+    assert calls[1][0] >= lo - 0.25 - 1e-9  # the second search stays inside the window (relative grid)
+    assert lo <= b.offset_ns / 1e9 <= hi
+    assert b.uncertainty_s >= (hi - lo) / 2 - 1e-9
+    assert abs(b.offset_ns / 1e9 - 0.25) < 0.005  # inside the window the fit finds the truth again
