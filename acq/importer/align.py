@@ -26,7 +26,10 @@ best (a profile likelihood, delta chi^2 = 1; the variance scaled up by (1 + rho)
 residuals with lag-one correlation rho > 0), on both grids, at least the 1 ms step. It is statistical:
 inside the window it does not see a model that fits a wrong offset well (tens of ms on some ribs of
 ``bench/align.py``, docs/import.md); on a slow feed (1.5 mm/s), where the hot spot lags the truth for
-seconds, it grows to hundreds of ms.
+seconds, it grows to hundreds of ms. The reported ``uncertainty_s`` adds half a frame period to it in
+quadrature (20 ms at 25 Hz): the frames sample the hot spot once each, and the lag model's shape is only
+approximate, so on the twin's ribs estimates that fit well still miss by a few ms up to tens of ms
+(``statistical_s`` keeps the profile's part alone).
 """
 
 from __future__ import annotations
@@ -53,6 +56,7 @@ class Alignment:
     force_onset_ns: int
     ir_onset_ns: int
     frames_used: int
+    statistical_s: float = 0.0  # the profile likelihood's part of the uncertainty [s]
     consistent: bool = True  # False: the best fit broke the physical window and was replaced (module doc)
     window_s: tuple[float, float] = (float("-inf"), float("inf"))  # offsets the physics allows [s]
     unbounded: tuple[int, float] | None = None  # the fit's own (offset_ns, uncertainty_s) when it broke the window
@@ -61,7 +65,8 @@ class Alignment:
         out = {"method": "onset of cutting (force rise vs IR hot spot, refined by a fit after the cut settles)",
                "offset_s": self.offset_ns / 1e9, "uncertainty_s": self.uncertainty_s,
                "force_onset_ns": self.force_onset_ns, "ir_onset_own_clock_ns": self.ir_onset_ns,
-               "frames_used": self.frames_used, "consistent": self.consistent,
+               "frames_used": self.frames_used, "statistical_uncertainty_s": self.statistical_s,
+               "consistent": self.consistent,
                "window_s": [v if np.isfinite(v) else None for v in self.window_s]}
         if not self.consistent:
             out["unbounded_offset_s"], out["unbounded_uncertainty_s"] = self.unbounded[0] / 1e9, self.unbounded[1]
@@ -218,7 +223,7 @@ def estimate_offset(env_t: np.ndarray, env: np.ndarray, ir_t_own: np.ndarray, ho
     best, unc = _search(coarse_grid, step_s, t_use + coarse, dy, env_t, basis)
     lo, hi = physical_window(env_t, _above(env, force_floor_n, n_pre)[0], ir_t_own + coarse, hot, i_f, i_h, fps)
     consistent = lo <= best <= hi
-    unbounded = None if consistent else (coarse + int(round(best * 1e9)), unc)
+    unbounded = None if consistent else (coarse + int(round(best * 1e9)), float(np.hypot(unc, 0.5 / fps)))
     inside = coarse_grid[(coarse_grid >= lo) & (coarse_grid <= hi)]
     if not consistent and len(inside):
         best, unc = _search(inside, step_s, t_use + coarse, dy, env_t, basis)
@@ -228,5 +233,6 @@ def estimate_offset(env_t: np.ndarray, env: np.ndarray, ir_t_own: np.ndarray, ho
         unc = max(unc, lo - best if best < lo else best - hi)
     offset = coarse + int(round(best * 1e9))
     window = (lo + coarse / 1e9, hi + coarse / 1e9)
-    return Alignment(offset, unc, int(env_t[i_f]), int(ir_t_own[i_h]), int(use.sum()), consistent, window,
+    total = float(np.hypot(unc, 0.5 / fps))  # the frames' resolution (module doc)
+    return Alignment(offset, total, int(env_t[i_f]), int(ir_t_own[i_h]), int(use.sum()), unc, consistent, window,
                      unbounded)

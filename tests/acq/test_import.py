@@ -111,7 +111,8 @@ def test_onset_alignment_recovers_an_injected_offset_within_10_ms(long_cut, tmp_
         else:
             path = run_import(ImportConfig(mapping=p, out=tmp_path / "s", overwrite=True)).path
         a = open_session(path).manifest.provenance["alignment"]["thermal"]
-        assert a["method"].startswith("onset") and 0 < a["uncertainty_s"] < 0.02
+        assert a["method"].startswith("onset") and 0 < a["statistical_uncertainty_s"] < 0.02
+        assert 0.02 <= a["uncertainty_s"] < 0.03  # with half the 25 Hz frame period in quadrature
         assert abs(-a["offset_s"] - off) < 0.010, (off, a)  # absolute: the clocks' true offset is -off
         ir = open_session(path).ir["t_ns"].to_numpy()
         assert np.abs(ir - open_session(long_cut).ir["t_ns"].to_numpy()).max() < 10_000_000

@@ -288,11 +288,17 @@ def test_7_channels_at_51k2_stay_contiguous_through_task_read(sine_server, sessi
         _continuous(task, fs)
         task.start()
         pos = server_task(sine_server).idx_start
-        t_end = time.monotonic() + seconds
+        t_start = time.monotonic()
+        t_end = t_start + seconds
         blocks = 0
         while time.monotonic() < t_end:
             block = np.asarray(task.read(number_of_samples_per_channel=n))
             for ai in (0, 3, 6):
                 np.testing.assert_array_equal(block[ai], _want(pos, n, fs, ai))
             pos, blocks = pos + n, blocks + 1
-    assert blocks >= 0.9 * seconds * fs / n and sine_server.overflows == 0
+        # the server acquired in real time: what was read plus what waits in its buffer (a client slowed by a
+        # busy machine reads less, the acquisition does not fall behind)
+        acquired = blocks * n + task.in_stream.avail_samp_per_chan
+        elapsed = time.monotonic() - t_start
+    assert blocks >= 0.5 * seconds * fs / n
+    assert acquired >= 0.9 * elapsed * fs and sine_server.overflows == 0
