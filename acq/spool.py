@@ -32,8 +32,8 @@ def parquet_options(schema: pa.Schema) -> dict:
     (``DELTA_BINARY_PACKED``) instead of dictionary-encoded; the rest as pyarrow's defaults (dictionary
     where it pays, a float32 of int16 codes has at most 65,536 values).
 
-    The delta encoding halves force.parquet and shrinks audio.parquet about 7x, and takes about half and
-    a fifth of their encoding time (``bench/import.py``, docs/import.md); every Parquet reader reads it.
+    Against dictionary-encoded clocks, force.parquet is 2-3x and audio.parquet 7-10x smaller, encoded in
+    about a half and a fifth of the CPU time (docs/import.md); every Parquet reader reads it.
     """
     delta = [f.name for f in schema if pa.types.is_int64(f.type) and (f.name.endswith("_ns") or f.name == "frame_index")]
     rest = [f.name for f in schema if f.name not in delta]

@@ -219,9 +219,9 @@ class McapSessionWriter:
     def _process(self, item) -> None:
         try:
             self._handle(item)
-            if self.flush_every_ns is None:
-                pass
-            elif self._last_flush_ns is None:
+            if self.flush_every_ns is None:  # chunks close by size alone
+                return
+            if self._last_flush_ns is None:
                 self._last_flush_ns = self._last_t_ns
             elif self._last_t_ns - self._last_flush_ns >= self.flush_every_ns:
                 self._mcap.flush()

@@ -71,7 +71,7 @@ def _tiff(m: ThermalMap) -> FrameSource:
     shape = tuple(first.shape[:2])
     n = len(pages)
     offsets = np.empty(n, np.int64)
-    direct = True
+    direct, file_bytes, frame_bytes = True, m.file.stat().st_size, 2 * shape[0] * shape[1]
     for i in range(n):
         page = pages[i]
         p = tuple(page.shape)
@@ -81,17 +81,20 @@ def _tiff(m: ThermalMap) -> FrameSource:
                             f"page 0 is {shape[1]}x{shape[0]}")
         if direct and page.is_final and page.is_contiguous and page.dtype == np.uint16:
             offsets[i] = page.dataoffsets[0]
+            if offsets[i] + frame_bytes > file_bytes:
+                tif.close()
+                raise DataError(f"{m.file}: truncated: page {i}'s pixels run past the end of the file")
         else:
             direct = False
     if not direct:
         return FrameSource(n, shape[0], shape[1], lambda i: _check(pages[i].asarray(), i, shape, str(m.file)),
                            tif.close)
-    dtype, size = np.dtype(f"{tif.byteorder}u2"), shape[0] * shape[1]
+    dtype = np.dtype(f"{tif.byteorder}u2")
     tif.close()
     mm = np.memmap(m.file, dtype=np.uint8, mode="r")
 
     def read(i: int) -> np.ndarray:
-        return mm[offsets[i]:offsets[i] + 2 * size].view(dtype).reshape(shape).astype(np.uint16)
+        return mm[offsets[i]:offsets[i] + frame_bytes].view(dtype).reshape(shape).astype(np.uint16)
 
     return FrameSource(n, shape[0], shape[1], read)
 

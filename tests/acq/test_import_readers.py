@@ -187,3 +187,16 @@ def test_tiff_stack_read_as_stored(tmp_path, kw):
             np.testing.assert_array_equal(g, frames[i])
     finally:
         src.close()
+
+
+def test_a_truncated_tiff_stack_is_named_before_anything_is_read(tmp_path):
+    tif = tmp_path / "ir.tif"
+    with tifffile.TiffWriter(tif) as w:
+        for fr in _frames(n=3, h=8, w=8):
+            w.write(fr)
+    data = tif.read_bytes()
+    with tifffile.TiffFile(tif) as t:
+        last = t.pages[2].dataoffsets[0]
+    tif.write_bytes(data[: last + 10])  # the last page's pixels cut short (its header kept)
+    with pytest.raises(DataError, match="truncated: page 2"):
+        open_frames(ThermalMap("tiff", tif))
