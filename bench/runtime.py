@@ -17,7 +17,11 @@ side: with the lean NumPy passes the runtime uses, and with the same networks th
 
 Usage: python bench/runtime.py --policy models/policy --observer models/observer [--specimen rib-02]
        [--protocol line|spiral]
-       [--trials 3] [--live | --groove] [--served]
+       [--trials 3] [--live | --groove] [--served] [--realtime]
+
+On the virtual clock (the default) the twin's loop runs several times faster than real time, and a live
+client receives that many more messages per second; ``--realtime`` paces the trials to the wall clock,
+as on a rig, where the loop idles between ticks.
 """
 
 from __future__ import annotations
@@ -69,6 +73,8 @@ def main() -> None:
     ap.add_argument("--client-nice", type=int, default=0,
                     help="with --live: the client process's nice value (a viewer beside the loop on a small machine)")
     ap.add_argument("--groove", action="store_true", help="compare with the groove-heat term instead of PyTorch")
+    ap.add_argument("--realtime", action="store_true",
+                    help="run the trials on the wall clock (as a rig does, `runtime run --realtime`), not the virtual one")
     a = ap.parse_args()
     if a.live and a.groove:
         sys.exit("--live and --groove are two different comparisons: pick one")
@@ -100,7 +106,8 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         protocol = a.protocol or ("spiral" if a.specimen.startswith("skull") else "line")
         cfgs = {m: TrialConfig(policy=a.policy, observer=a.observer, out=Path(tmp) / m, specimen=a.specimen,
-                               protocol=protocol, groove_heat=GrooveHeatConfig(enabled=m == "groove"))
+                               protocol=protocol, groove_heat=GrooveHeatConfig(enabled=m == "groove"),
+                               realtime=a.realtime)
                 for m in modes}
         bundles = {m: load_bundles(cfgs[m]) for m in modes}
         if "pytorch" in modes:
