@@ -184,7 +184,7 @@ def info_cmd(session, as_json):
     Example:
       acq info data/sessions/rib-01_line_vf3_n20000_ap1_s0_20261215T101500
     """
-    from .inspect import format_json, session_info
+    from .inspect import format_json, ir_clock_line, session_info
 
     info = session_info(session)
     if as_json:
@@ -195,6 +195,10 @@ def info_cmd(session, as_json):
     p = info["protocol"]
     out.print(f"protocol {p['name']}: v_f {p['v_f']} mm/s, n {p['n']:g} rpm, a_p {p['a_p']} mm, "
               f"{len(p.get('schedule', []))} scheduled steps")
+    if "imported" in info:
+        imp = info["imported"]
+        out.print(f"imported by acq import from {imp['sources']} files (mapping {imp['mapping']})", highlight=False)
+        out.print(ir_clock_line(imp["ir_clock"]), highlight=False)
     t = Table("stream", "rows", "rate [Hz]", "span [s]", "MB", "drops", "gaps")
     fam = {"force": "daq", "audio": "daq", "ir": "thermal_camera", "robot": "robot", "spindle": "spindle"}
     for name, s in info["streams"].items():

@@ -39,10 +39,29 @@ def session_info(path: Path) -> dict:
         streams[name] = {"rows": rows, "rate_hz": round(rate, 3), "span_s": round(span, 3),
                          "mb": round(tp.stat().st_size / 1e6, 3)}
     gaps = int(s.events.filter(s.events["kind"] == "gap").height)
-    return {"session_id": m.session_id, "status": m.status, "specimen": m.specimen["id"], "rig": m.rig.get("name"),
-            "protocol": m.protocol, "duration_s": round(duration, 3), "streams": streams,
-            "drops": m.counters.get("drops", {}), "gaps": m.counters.get("gaps", {}), "gap_events": gaps,
-            "mcap_mb": round((s.path / MCAP_NAME).stat().st_size / 1e6, 3)}
+    out = {"session_id": m.session_id, "status": m.status, "specimen": m.specimen["id"], "rig": m.rig.get("name"),
+           "protocol": m.protocol, "duration_s": round(duration, 3), "streams": streams,
+           "drops": m.counters.get("drops", {}), "gaps": m.counters.get("gaps", {}), "gap_events": gaps,
+           "mcap_mb": round((s.path / MCAP_NAME).stat().st_size / 1e6, 3)}
+    prov = m.provenance or {}
+    if prov.get("tool") == "acq import":
+        out["imported"] = {"sources": len(prov.get("sources", [])), "mapping": prov.get("mapping", {}).get("path"),
+                           "ir_clock": prov.get("alignment", {}).get("thermal", {})}
+    return out
+
+
+def ir_clock_line(al: dict) -> str:
+    """One line on how an imported session's IR frames were put on the DAQ clock (``acq info``)."""
+    method = str(al.get("method", "none"))
+    if method == "trigger":
+        return f"IR clock: from the trigger channel {al.get('channel')!r} (within one DAQ sample)"
+    if method.startswith("onset"):
+        flag = "" if al.get("consistent", True) else "; FLAGGED: the fit broke the physical window, not to be trusted"
+        return (f"IR clock: estimated from the cut, offset {al['offset_s']:+.3f} s +/- {al['uncertainty_s']:.3f} s"
+                f"{flag}")
+    if method == "declared":
+        return f"IR clock: declared in the mapping (offset {al.get('offset_s', 0.0):+.3f} s)"
+    return "IR clock: no IR stream"
 
 
 @dataclass

@@ -85,3 +85,14 @@ def test_a_fit_inside_the_window_is_kept_and_one_outside_it_is_replaced(monkeypa
     assert lo <= b.offset_ns / 1e9 <= hi
     assert b.uncertainty_s >= (hi - lo) / 2 - 1e-9
     assert abs(b.offset_ns / 1e9 - 0.25) < 0.005  # inside the window the fit finds the truth again
+
+
+def test_acq_info_names_how_the_ir_clock_was_found():
+    from acq.inspect import ir_clock_line
+
+    est = {"method": "onset of cutting", "offset_s": -0.25, "uncertainty_s": 0.021, "consistent": True}
+    assert ir_clock_line(est) == "IR clock: estimated from the cut, offset -0.250 s +/- 0.021 s"
+    assert "FLAGGED" in ir_clock_line(est | {"consistent": False, "uncertainty_s": 0.54})
+    assert "trigger channel 'cam_trigger'" in ir_clock_line({"method": "trigger", "channel": "cam_trigger"})
+    assert ir_clock_line({"method": "declared", "offset_s": 0.1}) == "IR clock: declared in the mapping (offset +0.100 s)"
+    assert ir_clock_line({"method": "none"}) == "IR clock: no IR stream"

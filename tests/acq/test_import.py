@@ -108,6 +108,11 @@ def test_onset_alignment_recovers_an_injected_offset_within_10_ms(long_cut, tmp_
             r = run_acq("import", p, "--out", tmp_path / "cli")
             assert r.returncode == 0 and "IR clock offset estimated from the cut" in r.stderr
             path = Path(r.stdout.strip().splitlines()[-1])
+            shown = run_acq("info", path).stdout  # and acq info says so when the session is opened later
+            n_sources = len(open_session(path).manifest.provenance["sources"])
+            assert f"imported by acq import from {n_sources} files" in shown
+            assert "IR clock: estimated from the cut, offset" in shown
+            assert "FLAGGED" not in shown
         else:
             path = run_import(ImportConfig(mapping=p, out=tmp_path / "s", overwrite=True)).path
         a = open_session(path).manifest.provenance["alignment"]["thermal"]
