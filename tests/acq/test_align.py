@@ -81,7 +81,8 @@ def test_a_fit_inside_the_window_is_kept_and_one_outside_it_is_replaced(monkeypa
     b = estimate_offset(env_t, env, ir_t, hot)
     lo, hi = b.window_s
     assert not b.consistent and "note" in b.to_dict()
-    assert calls[1][0] >= lo - 0.25 - 1e-9  # the second search stays inside the window (relative grid)
+    coarse_s = (b.force_onset_ns - b.ir_onset_ns) / 1e9  # the grids are relative to the onset difference
+    assert lo - coarse_s - 1e-9 <= calls[1][0] and calls[1][1] <= hi - coarse_s + 1e-9  # the second search: inside
     assert lo <= b.offset_ns / 1e9 <= hi
     assert b.uncertainty_s >= (hi - lo) / 2 - 1e-9
     assert abs(b.offset_ns / 1e9 - 0.25) < 0.005  # inside the window the fit finds the truth again
