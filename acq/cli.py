@@ -289,8 +289,8 @@ def import_cmd(mapping, out, session_id, overwrite, template_kind):
                   highlight=False)
         if not al.get("consistent", True):
             err.print("warning: the fit broke the physics (the hot spot before the force, or its peak after the cut "
-                      "ended); the offset is the best the physics allows and is not to be trusted: declare a "
-                      "trigger channel or the offset", style="yellow", highlight=False)
+                      "ended), so its uncertainty spans what the physics allows and the offset is not to be "
+                      "trusted: declare a trigger channel or the offset", style="yellow", highlight=False)
     click.echo(str(res.path))
 
 

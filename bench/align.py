@@ -41,8 +41,7 @@ def measure(specimen: str, v_f: float, seed: int, seconds: float, work: Path) ->
     onset_only = (al["force_onset_ns"] - al["ir_onset_own_clock_ns"]) / 1e9
     return {"specimen": specimen, "v_f": v_f, "injected_s": offset, "onset_err_s": -onset_only - offset,
             "fit_err_s": -al["offset_s"] - offset, "unc_s": al["uncertainty_s"], "consistent": al["consistent"],
-            "unbounded_err_s": -al.get("unbounded_offset_s", al["offset_s"]) - offset,
-            "unbounded_unc_s": al.get("unbounded_uncertainty_s", al["uncertainty_s"])}
+            "unwidened_unc_s": al.get("unwidened_uncertainty_s", al["uncertainty_s"])}
 
 
 def main() -> None:
@@ -63,21 +62,19 @@ def main() -> None:
             print(f"{sp:10s} v_f {vf:3.1f} mm/s  injected {r['injected_s']:+.3f} s  onset difference error "
                   f"{r['onset_err_s'] * 1e3:+8.1f} ms  fitted error {r['fit_err_s'] * 1e3:+8.1f} ms  "
                   f"(uncertainty {r['unc_s'] * 1e3:.1f} ms)" + ("" if r["consistent"] else
-                  f"  broke the physical window: unbounded fit {r['unbounded_err_s'] * 1e3:+.1f} ms "
-                  f"(+/- {r['unbounded_unc_s'] * 1e3:.1f} ms)"), flush=True)
+                  f"  FLAGGED: broke the physical window (uncertainty {r['unwidened_unc_s'] * 1e3:.1f} ms before "
+                  "the window widened it)"), flush=True)
     on = np.abs([r["onset_err_s"] for r in rows]) * 1e3
-    unb = np.abs([r["unbounded_err_s"] for r in rows]) * 1e3
     fit = np.abs([r["fit_err_s"] for r in rows]) * 1e3
-    cover = lambda e, u: int(sum(abs(r[e]) <= 2 * r[u] for r in rows))  # noqa: E731
-    print(f"\n{len(rows)} specimens | onset difference | fit, no window | fit in the physical window (acq import)")
-    print(f"median |error| | {np.median(on):.1f} ms | {np.median(unb):.1f} ms | {np.median(fit):.1f} ms")
-    print(f"max |error| | {on.max():.1f} ms | {unb.max():.1f} ms | {fit.max():.1f} ms")
+    cover = lambda u: int(sum(abs(r["fit_err_s"]) <= 2 * r[u] for r in rows))  # noqa: E731
+    print(f"\n{len(rows)} specimens | onset difference | acq import's fit | ratio")
+    print(f"median |error| | {np.median(on):.1f} ms | {np.median(fit):.1f} ms | {np.median(on) / np.median(fit):.1f}x")
+    print(f"max |error| | {on.max():.1f} ms | {fit.max():.1f} ms | {on.max() / fit.max():.1f}x")
     for lim in (10, 30):
-        print(f"within {lim} ms | {int(np.sum(on <= lim))} | {int(np.sum(unb <= lim))} | {int(np.sum(fit <= lim))}")
-    print(f"error within 2 x its uncertainty | | {cover('unbounded_err_s', 'unbounded_unc_s')} | "
-          f"{cover('fit_err_s', 'unc_s')}")
-    print(f"flagged as breaking the window: {sum(not r['consistent'] for r in rows)}; median |error| ratio onset "
-          f"difference / acq import {np.median(on) / np.median(fit):.1f}x")
+        print(f"within {lim} ms | {int(np.sum(on <= lim))} | {int(np.sum(fit <= lim))} |")
+    print(f"error within 2 x its uncertainty: {cover('unc_s')} of {len(rows)} ({cover('unwidened_unc_s')} without "
+          f"the physical window's widening); flagged as breaking the window: "
+          f"{sum(not r['consistent'] for r in rows)}")
 
 
 if __name__ == "__main__":

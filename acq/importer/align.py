@@ -17,9 +17,11 @@ force magnitude over 256-sample blocks) at ``t + offset``.
 4. Two facts of physics bound the answer: heat is not seen before the burr touches the bone (the hot
    spot rises no earlier than one frame before the force), and once the burr has left it nothing heats
    (the hot spot's peak comes no later than one frame after the force has ended, for a cut that ends
-   with cooling in the recording). A fit outside that window has fitted the wrong thing (on the twin, a
-   ragged exit or a splash covering the spot); the offset is then the best inside the window, its
-   uncertainty at least half the window, and ``consistent`` is False.
+   with cooling in the recording). A fit outside that window has most likely fitted the wrong thing (on
+   the twin, a ragged exit or a splash covering the spot); it is kept, but flagged (``consistent`` False)
+   and its uncertainty widened to reach the far edge of the window. It is not moved into the window: on a
+   rig, a retract that uncovers the contact zone can put the hot spot's peak after the force's end, and a
+   right fit must not be pushed off by that rule.
 
 The uncertainty is the half width of the offsets whose residual is within one noise variance of the
 best (a profile likelihood, delta chi^2 = 1; the variance scaled up by (1 + rho) / (1 - rho) for
@@ -57,9 +59,9 @@ class Alignment:
     ir_onset_ns: int
     frames_used: int
     statistical_s: float = 0.0  # the profile likelihood's part of the uncertainty [s]
-    consistent: bool = True  # False: the best fit broke the physical window and was replaced (module doc)
+    consistent: bool = True  # False: the best fit broke the physical window (module doc)
     window_s: tuple[float, float] = (float("-inf"), float("inf"))  # offsets the physics allows [s]
-    unbounded: tuple[int, float] | None = None  # the fit's own (offset_ns, uncertainty_s) when it broke the window
+    unwidened_s: float | None = None  # the uncertainty before the window widened it (when it did) [s]
 
     def to_dict(self) -> dict:
         out = {"method": "onset of cutting (force rise vs IR hot spot, refined by a fit after the cut settles)",
@@ -69,9 +71,9 @@ class Alignment:
                "consistent": self.consistent,
                "window_s": [v if np.isfinite(v) else None for v in self.window_s]}
         if not self.consistent:
-            out["unbounded_offset_s"], out["unbounded_uncertainty_s"] = self.unbounded[0] / 1e9, self.unbounded[1]
-            out["note"] = ("the best fit put the hot spot before the force or its peak after the cut; the offset is "
-                           "the best the physics allows, uncertain by half that window")
+            out["unwidened_uncertainty_s"] = self.unwidened_s
+            out["note"] = ("the best fit put the hot spot before the force or its peak after the cut; its "
+                           "uncertainty is widened to the far edge of the window the physics allows")
         return out
 
 
@@ -223,16 +225,12 @@ def estimate_offset(env_t: np.ndarray, env: np.ndarray, ir_t_own: np.ndarray, ho
     best, unc = _search(coarse_grid, step_s, t_use + coarse, dy, env_t, basis)
     lo, hi = physical_window(env_t, _above(env, force_floor_n, n_pre)[0], ir_t_own + coarse, hot, i_f, i_h, fps)
     consistent = lo <= best <= hi
-    unbounded = None if consistent else (coarse + int(round(best * 1e9)), float(np.hypot(unc, 0.5 / fps)))
-    inside = coarse_grid[(coarse_grid >= lo) & (coarse_grid <= hi)]
-    if not consistent and len(inside):
-        best, unc = _search(inside, step_s, t_use + coarse, dy, env_t, basis)
-        best = min(max(best, lo), hi)  # the refinement may step past the window's edge
-        unc = max(unc, (min(hi, search_s[1]) - max(lo, search_s[0])) / 2)
-    elif not consistent:  # the window lies outside the search: the estimate is at least that far off
-        unc = max(unc, lo - best if best < lo else best - hi)
+    total = float(np.hypot(unc, 0.5 / fps))  # the frames' resolution (module doc)
+    unwidened = None
+    if not consistent:  # the whole window (within the search) inside one uncertainty of the estimate
+        far = max(abs(best - max(lo, search_s[0])), abs(min(hi, search_s[1]) - best))
+        unwidened, total = total, max(total, far)
     offset = coarse + int(round(best * 1e9))
     window = (lo + coarse / 1e9, hi + coarse / 1e9)
-    total = float(np.hypot(unc, 0.5 / fps))  # the frames' resolution (module doc)
     return Alignment(offset, total, int(env_t[i_f]), int(ir_t_own[i_h]), int(use.sum()), unc, consistent, window,
-                     unbounded)
+                     unwidened)

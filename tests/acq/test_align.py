@@ -62,30 +62,28 @@ def _cut(offset_s=0.0):
     return env_t, env, ir_t - int(offset_s * 1e9), hot
 
 
-def test_a_fit_inside_the_window_is_kept_and_one_outside_it_is_replaced(monkeypatch):
+def test_a_fit_outside_the_window_is_kept_but_flagged_and_its_uncertainty_spans_the_window(monkeypatch):
     env_t, env, ir_t, hot = _cut(offset_s=0.25)
     a = estimate_offset(env_t, env, ir_t, hot)
     assert a.consistent and abs(a.offset_ns / 1e9 - 0.25) < 0.005
     assert a.window_s[0] <= a.offset_ns / 1e9 <= a.window_s[1]
+    assert a.uncertainty_s == pytest.approx(np.hypot(a.statistical_s, 0.02))  # half the 25 Hz frame period
 
     import acq.importer.align as align
 
-    real = align._search
-    calls = []
+    def wrong(grid, *args):  # a fit that puts the hot spot 0.3 s before the force rises
+        return -0.3, 0.004
 
-    def wrong_first(grid, *args):  # a fit that puts the hot spot 0.3 s before the force rises
-        calls.append((grid.min(), grid.max()))
-        return (-0.3, 0.004) if len(calls) == 1 else real(grid, *args)
-
-    monkeypatch.setattr(align, "_search", wrong_first)
+    monkeypatch.setattr(align, "_search", wrong)
     b = estimate_offset(env_t, env, ir_t, hot)
     lo, hi = b.window_s
+    coarse_s = (b.force_onset_ns - b.ir_onset_ns) / 1e9  # the fit's offsets are relative to the onset difference
     assert not b.consistent and "note" in b.to_dict()
-    coarse_s = (b.force_onset_ns - b.ir_onset_ns) / 1e9  # the grids are relative to the onset difference
-    assert lo - coarse_s - 1e-9 <= calls[1][0] and calls[1][1] <= hi - coarse_s + 1e-9  # the second search: inside
-    assert lo <= b.offset_ns / 1e9 <= hi
-    assert b.uncertainty_s >= (hi - lo) / 2 - 1e-9
-    assert abs(b.offset_ns / 1e9 - 0.25) < 0.005  # inside the window the fit finds the truth again
+    assert b.offset_ns / 1e9 == pytest.approx(coarse_s - 0.3)  # kept, not moved into the window
+    assert b.offset_ns / 1e9 < lo
+    assert b.unwidened_s == pytest.approx(np.hypot(0.004, 0.02))
+    assert b.uncertainty_s >= hi - b.offset_ns / 1e9 - 1e-9  # the whole window within one uncertainty
+    assert b.to_dict()["unwidened_uncertainty_s"] == b.unwidened_s
 
 
 def test_acq_info_names_how_the_ir_clock_was_found():
