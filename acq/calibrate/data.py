@@ -159,7 +159,7 @@ def _leaving(label_tick: np.ndarray, f_win: np.ndarray, win_ticks: np.ndarray, t
     input then falls faster than the surface just cut cools, so the hottest visible point is that trail,
     not the fresh surface whose rise the model gives.
     """
-    level = max(cutting_force_n, 5 * float(np.median(f_win[: max(1, len(f_win) // 10)])))
+    level = max(cutting_force_n, _air_level(f_win))
     cutting = f_win > level
     edge = np.flatnonzero(np.diff(cutting.astype(int)))
     out = np.zeros(len(label_tick), bool)
@@ -175,9 +175,14 @@ def _leaving(label_tick: np.ndarray, f_win: np.ndarray, win_ticks: np.ndarray, t
     return out
 
 
+def _air_level(f_win: np.ndarray) -> float:
+    """Five times the median F_rms [N] of the first tenth of the windows (the tool in air)."""
+    return 5 * float(np.median(f_win[: max(1, len(f_win) // 10)]))
+
+
 def _air_noise(force: np.ndarray, f_win: np.ndarray, win: int, hop: int) -> np.ndarray | None:
     """Per-channel force variance [N^2] over the quiet windows before the cut (each window's mean removed)."""
-    quiet = f_win < max(0.5, 5 * np.median(f_win[: max(1, len(f_win) // 10)]))
+    quiet = f_win < max(0.5, _air_level(f_win))
     first_cut = int(np.argmin(quiet)) if not quiet.all() else len(quiet)
     k = np.arange(first_cut)
     if k.size < 3:
