@@ -173,6 +173,34 @@ class TableCollector:
         else:
             self.ir_rows.append(row)
 
+    def add_robot(self, t_ns, q, q_cmd, tcp_pos, tcp_quat, tcp_pos_cmd) -> None:
+        """The rows of ``len(t_ns)`` robot states at once, as ``add`` of their four messages each
+        (``/robot/joint_states``, ``_commands``, ``/robot/tcp_pose``, ``_cmd``) would give them."""
+        n = len(t_ns)
+        if n == 0:
+            return
+        with self._lock:
+            self.messages += 4 * n
+            self.last_t_ns = max(self.last_t_ns, int(np.max(t_ns)))
+            self.rob["t_ns"].extend(np.asarray(t_ns, dtype=np.int64).tolist())
+            self.rob["q"].extend(np.asarray(q, dtype=np.float64).tolist())
+            self.rob["q_cmd"].extend(np.asarray(q_cmd, dtype=np.float64).tolist())
+            pose = np.concatenate([np.asarray(tcp_pos, dtype=np.float64), np.asarray(tcp_quat, dtype=np.float64)], axis=1)
+            self.rob["pose"].extend(map(tuple, pose.tolist()))
+            self.rob["pos_cmd"].extend(map(tuple, np.asarray(tcp_pos_cmd, dtype=np.float64).tolist()))
+
+    def add_spindle(self, t_ns, n_cmd, n_meas, fault) -> None:
+        """The rows of ``len(t_ns)`` spindle states at once, as ``add`` of their messages would give them."""
+        n = len(t_ns)
+        if n == 0:
+            return
+        with self._lock:
+            self.messages += n
+            self.last_t_ns = max(self.last_t_ns, int(np.max(t_ns)))
+            for k, v in (("t_ns", np.asarray(t_ns, dtype=np.int64)), ("n_cmd", np.asarray(n_cmd, dtype=np.float64)),
+                         ("n_meas", np.asarray(n_meas, dtype=np.float64)), ("fault", np.asarray(fault, dtype=bool))):
+                self.spin[k].extend(v.tolist())
+
     def joints(self, msg) -> None:
         self.rob["q"].append([j.position for j in msg.joints])
         self.rob["t_ns"].append(T.stamp_ns(msg.timestamp))
@@ -228,6 +256,9 @@ class TableCollector:
         return out
 
 
+IR_BATCH = 16  # IR rows appended to their spool at a time: a third of the cost of one at a time
+
+
 class _Stream:
     """The force, audio and IR spools of a streaming collector. Force blocks wait until the tare window
     is covered (``acq.tare``), then every block is tared and written as it comes."""
@@ -239,6 +270,7 @@ class _Stream:
         self.tare: ForceTare | None = None
         self.head: tuple | None = None  # (fs, names, scale) of the first force block
         self.waiting: list = []  # force blocks before the tare is known
+        self.ir_rows: list = []  # IR rows not yet appended (IR_BATCH at a time)
 
     def force(self, block) -> None:
         first, _, fs, names, scale, codes = block
@@ -259,9 +291,17 @@ class _Stream:
         self.spools["audio"].append(_audio_columns([block], self.t_first_ns, self.audio_scale))
 
     def ir(self, row) -> None:
-        self.spools["ir"].append({f.name: [v] for f, v in zip(S.IR, row)})
+        self.ir_rows.append(row)
+        if len(self.ir_rows) >= IR_BATCH:
+            self._ir_out()
+
+    def _ir_out(self) -> None:
+        rows, self.ir_rows = self.ir_rows, []
+        self.spools["ir"].append({f.name: [r[k] for r in rows] for k, f in enumerate(S.IR)})
 
     def close(self) -> dict[str, int]:
+        if self.ir_rows:
+            self._ir_out()
         if self.waiting:  # the session ended inside the tare window: no tare, force as recorded
             self.spools["force"].append(_force_columns(self.waiting, self.head, self.t_first_ns, None))
         self.waiting = None

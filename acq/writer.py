@@ -11,6 +11,10 @@ after its ticks: encoding and chunk compression then never run beside a tick. (W
 twin's rib trial on 2 cores had servo-tick p99 0.72 ms; pumped, 0.39 ms.) On a wall clock the thread is
 the better choice: it works while the loop sleeps.
 
+``mcap_thread=True`` hands the encoded messages, a batch per block, to a thread of their own that adds
+them to the MCAP file: chunk compression (zstd releases the GIL) then runs on the second core while the
+next block is encoded. It is for a writer that has nothing to share the cores with (``acq import``).
+
 With ``collect=True`` every message is also handed to an ``acq.derive.TableCollector`` as it is written,
 so the session's tables are ready at ``finish()`` (``writer.collected``) without reading ``raw.mcap``
 back; ``acq recover`` still derives them from the file.
@@ -27,12 +31,9 @@ import numpy as np
 from foxglove_schemas_protobuf.JointState_pb2 import JointState
 from foxglove_schemas_protobuf.JointStates_pb2 import JointStates
 from foxglove_schemas_protobuf.Log_pb2 import Log
-from foxglove_schemas_protobuf.Pose_pb2 import Pose
 from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
-from foxglove_schemas_protobuf.Quaternion_pb2 import Quaternion
 from foxglove_schemas_protobuf.RawAudio_pb2 import RawAudio
 from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
-from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
 from mcap.well_known import MessageEncoding
 from mcap.writer import CompressionType, Writer
 from mcap_protobuf.schema import register_schema
@@ -71,7 +72,7 @@ class NullWriter:
 
 class McapSessionWriter:
     def __init__(self, path: Path, *, chunk_size: int = 1 << 20, flush_every_s: float | None = 0.5,
-                 queue_blocks: int = 256, threaded: bool = True, collect: bool = False):
+                 queue_blocks: int = 256, threaded: bool = True, collect: bool = False, mcap_thread: bool = False):
         self.path = Path(path)
         self.collected: TableCollector | None = TableCollector() if collect else None
         self.chunk_size = chunk_size
@@ -80,6 +81,10 @@ class McapSessionWriter:
         # unthreaded, nothing drains the queue but pump(): it must not block the producer
         self._queue: queue.Queue = queue.Queue(maxsize=queue_blocks if threaded else 0)
         self._thread: threading.Thread | None = None
+        self.mcap_thread = mcap_thread
+        self._sink: queue.Queue | None = None  # batches for the MCAP thread (mcap_thread=True)
+        self._sink_thread: threading.Thread | None = None
+        self._batch: list = []
         self._channels: dict[str, int] = {}
         self.error: BaseException | None = None
         self.bytes_in = 0
@@ -93,6 +98,10 @@ class McapSessionWriter:
         self._fh = open(self.path, "xb")  # buffered: the mcap writer needs it; flush() pushes chunks out
         self._mcap = Writer(self._fh, chunk_size=self.chunk_size, compression=CompressionType.ZSTD)
         self._mcap.start(profile="", library="rl-macro")
+        if self.mcap_thread:
+            self._sink = queue.Queue(maxsize=64)
+            self._sink_thread = threading.Thread(target=self._run_sink, name="mcap-chunks", daemon=True)
+            self._sink_thread.start()
         if self.threaded:
             self._thread = threading.Thread(target=self._run, name="mcap-writer", daemon=True)
             self._thread.start()
@@ -127,6 +136,10 @@ class McapSessionWriter:
             self._thread = None
         elif not self.threaded:
             self.pump()
+        if self._sink_thread is not None:
+            self._sink.put(None)
+            self._sink_thread.join()
+            self._sink_thread = None
         if self.error is None:
             try:
                 self._mcap.finish()
@@ -197,11 +210,15 @@ class McapSessionWriter:
             self._channels[topic] = cid
         return cid
 
-    def _write(self, topic: str, msg, t_ns: int) -> None:
+    def _write(self, topic: str, msg, t_ns: int, collect: bool = True) -> None:
+        """Encode ``msg`` and add it to the file; ``collect=False``: its caller collects the rows itself."""
         data = msg.SerializeToString()
-        self._mcap.add_message(channel_id=self._channel(topic, type(msg)), log_time=t_ns, publish_time=t_ns,
-                               data=data)
-        if self.collected is not None:
+        if self._sink is not None:
+            self._batch.append((topic, type(msg), t_ns, data))
+        else:
+            self._mcap.add_message(channel_id=self._channel(topic, type(msg)), log_time=t_ns, publish_time=t_ns,
+                                   data=data)
+        if collect and self.collected is not None:
             self.collected.add(topic, msg, t_ns)
         self.bytes_in += len(data)
         self.messages += 1
@@ -219,15 +236,39 @@ class McapSessionWriter:
     def _process(self, item) -> None:
         try:
             self._handle(item)
-            if self.flush_every_ns is None:  # chunks close by size alone
-                return
-            if self._last_flush_ns is None:
-                self._last_flush_ns = self._last_t_ns
-            elif self._last_t_ns - self._last_flush_ns >= self.flush_every_ns:
-                self._mcap.flush()
-                self._last_flush_ns = self._last_t_ns
+            if self.flush_every_ns is not None:  # else chunks close by size alone
+                if self._last_flush_ns is None:
+                    self._last_flush_ns = self._last_t_ns
+                elif self._last_t_ns - self._last_flush_ns >= self.flush_every_ns:
+                    if self._sink is not None:
+                        self._batch.append(None)
+                    else:
+                        self._mcap.flush()
+                    self._last_flush_ns = self._last_t_ns
+            if self._batch:
+                batch, self._batch = self._batch, []
+                self._sink.put(batch)
         except Exception as exc:  # kept, and raised by the next add_* or finish(), never lost in a thread
             self.error = exc
+
+    def _run_sink(self) -> None:
+        """The MCAP thread: each batch's messages (``None``: close the chunk) into the file, in order."""
+        while True:
+            batch = self._sink.get()
+            if batch is None:
+                return
+            if self.error is not None:
+                continue  # keep draining so the encoding thread never blocks on a dead file
+            try:
+                for entry in batch:
+                    if entry is None:
+                        self._mcap.flush()
+                        continue
+                    topic, msg_type, t_ns, data = entry
+                    self._mcap.add_message(channel_id=self._channel(topic, msg_type), log_time=t_ns,
+                                           publish_time=t_ns, data=data)
+            except Exception as exc:  # kept like the encoding thread's
+                self.error = exc
 
     def _handle(self, item) -> None:
         handler = getattr(self, f"_on_{item[0]}", None)
@@ -249,19 +290,26 @@ class McapSessionWriter:
     def _on_ir(self, fr: ThermalFrame) -> None:
         self._write(T.TOPIC_IR, ir_message(fr), fr.t_ns)
 
+    # robot and spindle blocks are collected as rows of the whole block (the same rows as their messages'),
+    # not message by message: a tenth of the collector's calls of a recording
     def _on_robot(self, rb: RobotBlock) -> None:
         for i in range(len(rb.t_ns)):
             t = int(rb.t_ns[i])
             for topic, q in ((T.TOPIC_JOINTS, rb.q[i]), (T.TOPIC_JOINTS_CMD, rb.q_cmd[i])):
-                self._write(topic, joints_message(t, q), t)
+                self._write(topic, joints_message(t, q), t, collect=False)
             for topic, pos in ((T.TOPIC_TCP, rb.tcp_pos[i]), (T.TOPIC_TCP_CMD, rb.tcp_pos_cmd[i])):
-                self._write(topic, pose_message(t, pos, rb.tcp_quat[i]), t)
+                self._write(topic, pose_message(t, pos, rb.tcp_quat[i]), t, collect=False)
+        if self.collected is not None:
+            self.collected.add_robot(rb.t_ns, rb.q, rb.q_cmd, rb.tcp_pos, rb.tcp_quat, rb.tcp_pos_cmd)
 
     def _on_spindle(self, sb: SpindleBlock) -> None:
         for i in range(len(sb.t_ns)):
             t = int(sb.t_ns[i])
             self._write(T.TOPIC_SPINDLE, T.SpindleState(timestamp=T.stamp(t), n_cmd=float(sb.n_cmd[i]),
-                                                        n_meas=float(sb.n_meas[i]), fault=bool(sb.fault[i])), t)
+                                                        n_meas=float(sb.n_meas[i]), fault=bool(sb.fault[i])), t,
+                        collect=False)
+        if self.collected is not None:
+            self.collected.add_spindle(sb.t_ns, sb.n_cmd, sb.n_meas, sb.fault)
 
     def _on_truth(self, tb: TruthBlock) -> None:
         for i in range(len(tb.t_ns)):
@@ -286,18 +334,33 @@ def ir_message(fr: ThermalFrame) -> RawImage:
                     encoding="mono16", step=2 * w, data=np.ascontiguousarray(fr.raw, dtype="<u2").tobytes())
 
 
+# templates copied into each message and filled in: a half (joints) to a third (pose) of the cost of building
+# the nested messages anew
+_JOINTS_TEMPLATE = JointStates(joints=[JointState(name=n) for n in JOINT_NAMES])
+
+
 def joints_message(t_ns: int, q: np.ndarray) -> JointStates:
     """``/robot/joint_states`` (or ``_commands``): the seven joint positions [rad]."""
-    return JointStates(timestamp=T.stamp(t_ns), joints=[JointState(name=n, position=float(p))
-                                                        for n, p in zip(JOINT_NAMES, q)])
+    msg = JointStates()
+    msg.CopyFrom(_JOINTS_TEMPLATE)
+    msg.timestamp.CopyFrom(T.stamp(t_ns))
+    for joint, p in zip(msg.joints, np.asarray(q, dtype=np.float64).tolist()):
+        joint.position = p
+    return msg
+
+
+_POSE_TEMPLATE = PoseInFrame(frame_id="iiwa_link_0")
 
 
 def pose_message(t_ns: int, pos: np.ndarray, quat: np.ndarray) -> PoseInFrame:
     """``/robot/tcp_pose`` (or ``_cmd``): the tool tip [m] in ``iiwa_link_0``."""
-    x, y, z = (float(v) for v in pos)
-    qx, qy, qz, qw = (float(v) for v in quat)
-    return PoseInFrame(timestamp=T.stamp(t_ns), frame_id="iiwa_link_0", pose=Pose(
-        position=Vector3(x=x, y=y, z=z), orientation=Quaternion(x=qx, y=qy, z=qz, w=qw)))
+    msg = PoseInFrame()
+    msg.CopyFrom(_POSE_TEMPLATE)
+    msg.timestamp.CopyFrom(T.stamp(t_ns))
+    p, o = msg.pose.position, msg.pose.orientation
+    p.x, p.y, p.z = np.asarray(pos, dtype=np.float64).tolist()
+    o.x, o.y, o.z, o.w = np.asarray(quat, dtype=np.float64).tolist()
+    return msg
 
 
 def log_message(t_ns: int, kind: str, level: str, detail: str) -> Log:

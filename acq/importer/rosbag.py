@@ -36,8 +36,14 @@ def read_topics(path: Path, topics: dict[str, str], stamp: str,
             by_topic.setdefault(topic, []).append(key)
         out: dict[str, list] = {k: [] for k in topics}
         conns = [c for c in reader.connections if c.topic in by_topic]
+        last: dict[int, tuple[bytes, object]] = {}  # per connection: its last message's bytes, decoded
         for conn, t_bag, raw in reader.messages(connections=conns):
-            msg = reader.deserialize(raw, conn.msgtype)
+            prev = last.get(conn.id)
+            if prev is not None and prev[0] == raw:  # a repeated value (a constant command): decoded once
+                msg = prev[1]
+            else:
+                msg = reader.deserialize(raw, conn.msgtype)
+                last[conn.id] = (raw, msg)
             hdr = getattr(msg, "header", None)
             t = t_bag if stamp == "bag" or hdr is None else hdr.stamp.sec * 1_000_000_000 + hdr.stamp.nanosec
             for key in by_topic[conn.topic]:

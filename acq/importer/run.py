@@ -88,7 +88,7 @@ def write_session(folder: Path, m: Mapping, src: Sources, sid: str, block_s: flo
     # chunks of 4 MiB closed by size alone: the import is written whole or removed, so no chunk needs closing
     # early for a recovery, and fewer, larger chunks cost less to close (docs/import.md)
     writer = McapSessionWriter(folder / MCAP_NAME, threaded=False, collect=True, chunk_size=IMPORT_CHUNK_BYTES,
-                               flush_every_s=None)
+                               flush_every_s=None, mcap_thread=True)
     writer.collected.stream_to(folder, daq_t_first_ns=t0, audio_scale=audio_scale(devices(m, src)))
     try:
         # the sources' SHA-256 on the second core while the streams are written (hashlib releases the GIL)

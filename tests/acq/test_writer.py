@@ -1,6 +1,7 @@
 """The session writer without its thread: what a real-time loop pumps between its ticks."""
 
 import threading
+import time
 
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
@@ -76,3 +77,34 @@ def test_chunks_close_by_session_time_or_by_size_alone(tmp_path):
         assert _events(tmp_path / f"{name}.mcap") == [(i * 100_000_000, f"e{i}") for i in range(40)]
     assert _chunk_count(tmp_path / "timed.mcap") >= 7  # 3.9 s / 0.5 s
     assert _chunk_count(tmp_path / "by-size.mcap") == 1
+
+
+def test_an_mcap_thread_writes_the_same_file_and_its_errors_reach_the_producer(tmp_path):
+    """``mcap_thread=True`` (an import's writer) adds the messages on a thread of their own: the file has
+    the same bytes, chunks included, as the one written in the caller's thread; a write that fails there
+    is raised by the producer's next call."""
+    import pytest
+
+    from acq.writer import WriterError
+
+    for name, thread in (("caller", False), ("thread", True)):
+        before = {t.name for t in threading.enumerate()}
+        w = McapSessionWriter(tmp_path / f"{name}.mcap", threaded=False, flush_every_s=0.5, mcap_thread=thread)
+        with w:
+            assert ("mcap-chunks" in {t.name for t in threading.enumerate()} - before) == thread
+            for i in range(40):
+                w.add_event(i * 100_000_000, f"e{i}")
+                w.pump()
+        assert {t.name for t in threading.enumerate()} == before  # the thread ends with the file
+    assert (tmp_path / "thread.mcap").read_bytes() == (tmp_path / "caller.mcap").read_bytes()
+    assert _chunk_count(tmp_path / "thread.mcap") >= 7
+
+    w = McapSessionWriter(tmp_path / "broken.mcap", threaded=False, flush_every_s=0.5, mcap_thread=True).start()
+    w._fh.close()  # the file goes away under the MCAP thread (a disk pulled out): its first chunk fails
+    with pytest.raises(WriterError, match="broken.mcap"):
+        for i in range(10_000):  # the thread's error reaches a later call of the producer
+            w.add_event(i * 100_000_000, f"e{i}")
+            w.pump()
+            time.sleep(0.001)
+    with pytest.raises(WriterError):
+        w.finish()
