@@ -167,11 +167,20 @@ class TableCollector:
             self.audio_blocks.append(block)
 
     def ir(self, msg) -> None:
-        row = (T.stamp_ns(msg.timestamp), int(msg.frame_id.split(":")[-1]), msg.width, msg.height, msg.data)
+        self._ir_row((T.stamp_ns(msg.timestamp), int(msg.frame_id.split(":")[-1]), msg.width, msg.height, msg.data))
+
+    def _ir_row(self, row: tuple) -> None:
         if self._stream is not None:
             self._stream.ir(row)
         else:
             self.ir_rows.append(row)
+
+    def add_ir(self, t_ns: int, frame_index: int, width: int, height: int, raw: bytes) -> None:
+        """One IR frame's row, as ``add`` of its ``/thermal/raw`` message would give it."""
+        with self._lock:
+            self.messages += 1
+            self.last_t_ns = max(self.last_t_ns, int(t_ns))
+            self._ir_row((int(t_ns), int(frame_index), int(width), int(height), raw))
 
     def add_robot(self, t_ns, q, q_cmd, tcp_pos, tcp_quat, tcp_pos_cmd) -> None:
         """The rows of ``len(t_ns)`` robot states at once, as ``add`` of their four messages each

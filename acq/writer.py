@@ -288,10 +288,14 @@ class McapSessionWriter:
         self._write(T.TOPIC_AUDIO, msg, t0)
 
     def _on_ir(self, fr: ThermalFrame) -> None:
-        self._write(T.TOPIC_IR, ir_message(fr), fr.t_ns)
+        data = ir_bytes(fr)  # one copy of the pixels, shared by the message and the collected row
+        self._write(T.TOPIC_IR, ir_message(fr, data), fr.t_ns, collect=False)
+        if self.collected is not None:
+            h, w = fr.raw.shape
+            self.collected.add_ir(fr.t_ns, fr.frame_index, w, h, data)
 
-    # robot and spindle blocks are collected as rows of the whole block (the same rows as their messages'),
-    # not message by message: a tenth of the collector's calls of a recording
+    # IR frames, robot and spindle blocks are collected as rows (the same rows as their messages'), not
+    # decoded back from the messages: a tenth of the collector's calls of a recording, no copy of the pixels
     def _on_robot(self, rb: RobotBlock) -> None:
         for i in range(len(rb.t_ns)):
             t = int(rb.t_ns[i])
@@ -327,11 +331,17 @@ class McapSessionWriter:
 
 
 # the messages of the Foxglove-schema topics, shared with the live view (acq.live) so both carry the same bytes
-def ir_message(fr: ThermalFrame) -> RawImage:
-    """``/thermal/raw``: the frame as ``foxglove.RawImage`` mono16 (Kelvin x 64)."""
+def ir_message(fr: ThermalFrame, data: bytes | None = None) -> RawImage:
+    """``/thermal/raw``: the frame as ``foxglove.RawImage`` mono16 (Kelvin x 64); ``data``: its pixels as
+    little-endian bytes, if the caller has them already (``ir_bytes``)."""
     h, w = fr.raw.shape
     return RawImage(timestamp=T.stamp(fr.t_ns), frame_id=f"thermal:{fr.frame_index}", width=w, height=h,
-                    encoding="mono16", step=2 * w, data=np.ascontiguousarray(fr.raw, dtype="<u2").tobytes())
+                    encoding="mono16", step=2 * w, data=ir_bytes(fr) if data is None else data)
+
+
+def ir_bytes(fr: ThermalFrame) -> bytes:
+    """The frame's pixels as little-endian uint16 bytes, row-major (``RawImage.data``, ``ir.parquet``'s raw)."""
+    return np.ascontiguousarray(fr.raw, dtype="<u2").tobytes()
 
 
 # templates copied into each message and filled in: a half (joints) to a third (pose) of the cost of building

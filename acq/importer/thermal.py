@@ -94,7 +94,8 @@ def _tiff(m: ThermalMap) -> FrameSource:
     mm = np.memmap(m.file, dtype=np.uint8, mode="r")
 
     def read(i: int) -> np.ndarray:
-        return mm[offsets[i]:offsets[i] + frame_bytes].view(dtype).reshape(shape).astype(np.uint16)
+        # a read-only view of the file's pixels where they are native uint16 (no copy), else a converted copy
+        return mm[offsets[i]:offsets[i] + frame_bytes].view(dtype).reshape(shape).astype(np.uint16, copy=False)
 
     return FrameSource(n, shape[0], shape[1], read)
 
