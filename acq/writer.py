@@ -99,7 +99,7 @@ class McapSessionWriter:
         self._mcap = Writer(self._fh, chunk_size=self.chunk_size, compression=CompressionType.ZSTD)
         self._mcap.start(profile="", library="rl-macro")
         if self.mcap_thread:
-            self._sink = queue.Queue(maxsize=64)
+            self._sink = queue.Queue(maxsize=4)  # batches (a block each) the MCAP thread may lag behind
             self._sink_thread = threading.Thread(target=self._run_sink, name="mcap-chunks", daemon=True)
             self._sink_thread.start()
         if self.threaded:

@@ -105,7 +105,7 @@ def long_tdms(tmp: Path, minutes: float) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seconds", type=float, default=20.0)
-    ap.add_argument("--long-min", type=float, default=10.0)
+    ap.add_argument("--long-min", type=float, default=10.0, help="minutes of the long TDMS (0: leave it out)")
     ap.add_argument("--repeats", type=int, default=3, help="imports of the same recording after the first")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as d:
@@ -114,6 +114,8 @@ def main() -> None:
         print(f"rig streams: {a['recording_s']:.1f} s recording imported in {a['import_s']:.2f} s = "
               f"{a['x_real_time']:.1f}x real time (the process's first import); again: {a['warm_s']:.2f} s = "
               f"{a['x_warm']:.1f}x real time (median of {args.repeats})")
+        if args.long_min <= 0:
+            return
         b = long_tdms(tmp, args.long_min)
         print(f"long TDMS: {b['recording_s']:.0f} s, {b['tdms_mb']:.0f} MB (written in {b['write_s']:.1f} s), imported in "
               f"{b['import_s']:.1f} s = {b['x_real_time']:.1f}x real time; peak RSS {b['maxrss_mb']:.0f} MB; "

@@ -23,23 +23,64 @@ def _start_realtime(out, session_id, duration=30, preexec=None):
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, preexec_fn=preexec)
 
 
-def _wait_for_data(folder, seconds, timeout=60):
-    """Wait until the recorder has been running for ``seconds`` of session time."""
+def _on_disk(folder):
+    """(last force message time [ns], 0 if none; IR frames) in the chunks of raw.mcap the running recorder
+    has closed so far, read with mcap's stream reader up to the chunk still being written."""
+    from mcap.exceptions import McapError
+    from mcap.records import Channel, Message
+    from mcap.stream_reader import StreamReader
+
+    from schemas import topics as T
+
+    last, frames, topics = 0, 0, {}
+    try:
+        with open(folder / "raw.mcap", "rb") as fh:
+            for rec in StreamReader(fh, skip_magic=False, emit_chunks=False).records:
+                if isinstance(rec, Channel):
+                    topics[rec.id] = rec.topic
+                elif isinstance(rec, Message):
+                    topic = topics.get(rec.channel_id)
+                    last = max(last, rec.log_time) if topic == T.TOPIC_FORCE else last
+                    frames += topic == T.TOPIC_IR
+    except (FileNotFoundError, McapError, EOFError, ValueError, KeyError):
+        pass  # not created yet, or the chunk being written
+    return last, frames
+
+
+def _wait_for_data(folder, seconds, timeout=120):
+    """Wait until the chunks the recorder has closed hold ``seconds`` of force data and some IR frames
+    (session time, not the wall clock: a recorder held off by a busy machine is behind the wall clock)."""
     t_end = time.monotonic() + timeout
     while time.monotonic() < t_end:
-        if (folder / "raw.mcap").exists():
-            m = load_manifest(folder)
-            if m.devices["daq"].get("t_first_ns") and time.time_ns() - m.start_ns > seconds * 1e9:
+        if (folder / "session.json").exists():
+            t_first = load_manifest(folder).devices["daq"].get("t_first_ns")
+            last, frames = _on_disk(folder)
+            if t_first and frames and last - t_first >= seconds * 1e9:
                 return
+        time.sleep(0.1)
+    raise AssertionError(f"the recorder did not write {seconds} s of data in {timeout} s")
+
+
+def _closed_chunk_steps(folder, seconds):
+    """The steps [s of session time] by which the last force time on disk advanced, polled for ``seconds``."""
+    ends = [_on_disk(folder)[0]]
+    t_end = time.monotonic() + seconds
+    while time.monotonic() < t_end:
         time.sleep(0.05)
-    raise AssertionError("recorder did not start")
+        last = _on_disk(folder)[0]
+        if last > ends[-1]:
+            ends.append(last)
+    return np.diff(ends) / 1e9
 
 
 def test_sigkill_then_recover_keeps_all_but_the_last_second(tmp_path):
     folder = tmp_path / "killed"
     proc = _start_realtime(tmp_path, "killed")
-    _wait_for_data(folder, 3.0)
-    kill_ns = time.time_ns()
+    _wait_for_data(folder, 2.0)
+    # chunks close every 0.5 s of session time, so a kill loses at most about that (and what is in flight)
+    steps = _closed_chunk_steps(folder, 1.5)
+    assert len(steps) >= 1 and np.median(steps) <= 0.65, steps
+    on_disk_ns = _on_disk(folder)[0]
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     assert load_manifest(folder).status == "recording"
@@ -50,7 +91,7 @@ def test_sigkill_then_recover_keeps_all_but_the_last_second(tmp_path):
     assert m.status == "recovered"
     force_t = pq.read_table(folder / "force.parquet", columns=["t_ns"]).column("t_ns").to_numpy()
     assert force_t[0] == m.devices["daq"]["t_first_ns"]
-    assert force_t[-1] >= kill_ns - 1.2e9, f"lost {(kill_ns - force_t[-1]) / 1e9:.2f} s"
+    assert force_t[-1] >= on_disk_ns  # every closed chunk's data is recovered
     assert np.all(np.diff(force_t) > 0)
     assert (folder / "raw.partial.mcap").exists()  # what the recorder wrote is kept untouched
     assert not list(folder.glob(".*.tmp-*"))  # no table the killed recorder left half-written

@@ -28,8 +28,11 @@ def _want(first, n, fs, ai):
 
 
 def _continuous(task, fs, phys=f"{DEV}/ai0:6", **kw):
+    """A continuous task with a 10 s buffer (samps_per_chan sizes a continuous task's buffer, as in DAQmx),
+    so a test process the busy 2-core machine holds off for a second or two does not overflow it; the
+    automatic buffer (1-2 s) is what test_the_users_script_reads_7_channels_continuously uses."""
     task.ai_channels.add_ai_voltage_chan(phys, min_val=-10.0, max_val=10.0, **kw)
-    task.timing.cfg_samp_clk_timing(fs, sample_mode=AcquisitionType.CONTINUOUS)
+    task.timing.cfg_samp_clk_timing(fs, sample_mode=AcquisitionType.CONTINUOUS, samps_per_chan=int(10 * fs))
 
 
 def test_the_users_script_reads_7_channels_continuously(sine_server, session, server_task):

@@ -29,7 +29,8 @@ def _want(first, n, ai):
 
 def _continuous(task, phys=f"{DEV}/ai0:2", **kw):
     task.ai_channels.add_ai_voltage_chan(phys, name_to_assign_to_channel="F", **kw)
-    task.timing.cfg_samp_clk_timing(FS, sample_mode=AcquisitionType.CONTINUOUS)
+    # a 10 s buffer: a test process held off by the busy machine for a second or two does not overflow it
+    task.timing.cfg_samp_clk_timing(FS, sample_mode=AcquisitionType.CONTINUOUS, samps_per_chan=int(10 * FS))
 
 
 def _hightime_ns(ts) -> int:
