@@ -43,6 +43,10 @@ from schemas import topics as T
 from .derive import TableCollector
 from .devices.base import AnalogChannel, FrameTruth, RobotBlock, SpindleBlock, ThermalFrame, TruthBlock
 
+# batches (a block each, 1 s of an import: about 4 MB with the IR camera) the MCAP thread may lag behind
+# before the encoder waits: the thread gets the interpreter lock less often than the encoder, and an
+# encoder that waits for it while it compresses wastes the core (20 s import: 0.91 s against 1.18 s with 4)
+MCAP_THREAD_BATCHES = 64
 LEVELS = {"debug": Log.DEBUG, "info": Log.INFO, "warning": Log.WARNING, "error": Log.ERROR, "fatal": Log.FATAL}
 JOINT_NAMES = [f"iiwa_joint_{i}" for i in range(1, 8)]
 
@@ -99,7 +103,7 @@ class McapSessionWriter:
         self._mcap = Writer(self._fh, chunk_size=self.chunk_size, compression=CompressionType.ZSTD)
         self._mcap.start(profile="", library="rl-macro")
         if self.mcap_thread:
-            self._sink = queue.Queue(maxsize=4)  # batches (a block each) the MCAP thread may lag behind
+            self._sink = queue.Queue(maxsize=MCAP_THREAD_BATCHES)
             self._sink_thread = threading.Thread(target=self._run_sink, name="mcap-chunks", daemon=True)
             self._sink_thread.start()
         if self.threaded:
