@@ -355,10 +355,13 @@ _JOINTS_TEMPLATE = JointStates(joints=[JointState(name=n) for n in JOINT_NAMES])
 
 def joints_message(t_ns: int, q: np.ndarray) -> JointStates:
     """``/robot/joint_states`` (or ``_commands``): the seven joint positions [rad]."""
+    positions = np.asarray(q, dtype=np.float64).tolist()
+    if len(positions) != len(JOINT_NAMES):
+        raise ValueError(f"expected {len(JOINT_NAMES)} joint positions, got {len(positions)}")
     msg = JointStates()
     msg.CopyFrom(_JOINTS_TEMPLATE)
     msg.timestamp.CopyFrom(T.stamp(t_ns))
-    for joint, p in zip(msg.joints, np.asarray(q, dtype=np.float64).tolist()):
+    for joint, p in zip(msg.joints, positions):
         joint.position = p
     return msg
 

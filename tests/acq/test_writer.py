@@ -108,3 +108,28 @@ def test_an_mcap_thread_writes_the_same_file_and_its_errors_reach_the_producer(t
             time.sleep(0.001)
     with pytest.raises(WriterError):
         w.finish()
+
+
+def test_joint_and_pose_messages_from_templates_are_the_messages_built_field_by_field():
+    import numpy as np
+    import pytest
+    from foxglove_schemas_protobuf.JointState_pb2 import JointState
+    from foxglove_schemas_protobuf.JointStates_pb2 import JointStates
+    from foxglove_schemas_protobuf.Pose_pb2 import Pose
+    from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
+    from foxglove_schemas_protobuf.Quaternion_pb2 import Quaternion
+    from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
+
+    from acq.writer import JOINT_NAMES, joints_message, pose_message
+
+    q = np.array([0.1, -0.2, 0.3, -1.4, 0.5, 0.6, -0.7])
+    want = JointStates(timestamp=T.stamp(1_500_000_123), joints=[JointState(name=n, position=float(p))
+                                                                   for n, p in zip(JOINT_NAMES, q)])
+    assert joints_message(1_500_000_123, q) == want
+    assert joints_message(7, q * 2).joints[3].position == -2.8  # a copy of the template, not the template
+    pos, quat = np.array([0.61, 0.02, 0.24]), np.array([0.0, 1.0, 0.0, 0.0])
+    want = PoseInFrame(timestamp=T.stamp(42), frame_id="iiwa_link_0", pose=Pose(
+        position=Vector3(x=0.61, y=0.02, z=0.24), orientation=Quaternion(x=0.0, y=1.0, z=0.0, w=0.0)))
+    assert pose_message(42, pos, quat).SerializeToString() == want.SerializeToString()
+    with pytest.raises(ValueError, match="7 joint positions, got 6"):
+        joints_message(0, q[:6])
