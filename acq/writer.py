@@ -229,13 +229,14 @@ class McapSessionWriter:
         self._last_t_ns = max(self._last_t_ns, t_ns)
 
     def _run(self) -> None:
-        while True:
-            item = self._queue.get()
-            if item is None:
-                return
-            if self.error is not None:
-                continue  # keep draining so producers never block on a dead writer
-            self._process(item)
+        self._drain(self._queue, self._process)
+
+    def _drain(self, q: queue.Queue, handle) -> None:
+        """``handle`` each item of ``q`` up to ``None``; after an error, drain without handling, so whoever
+        puts never blocks on a dead writer."""
+        while (item := q.get()) is not None:
+            if self.error is None:
+                handle(item)
 
     def _process(self, item) -> None:
         try:
@@ -256,23 +257,20 @@ class McapSessionWriter:
             self.error = exc
 
     def _run_sink(self) -> None:
-        """The MCAP thread: each batch's messages (``None``: close the chunk) into the file, in order."""
-        while True:
-            batch = self._sink.get()
-            if batch is None:
-                return
-            if self.error is not None:
-                continue  # keep draining so the encoding thread never blocks on a dead file
-            try:
-                for entry in batch:
-                    if entry is None:
-                        self._mcap.flush()
-                        continue
-                    topic, msg_type, t_ns, data = entry
-                    self._mcap.add_message(channel_id=self._channel(topic, msg_type), log_time=t_ns,
-                                           publish_time=t_ns, data=data)
-            except Exception as exc:  # kept like the encoding thread's
-                self.error = exc
+        self._drain(self._sink, self._add_batch)
+
+    def _add_batch(self, batch: list) -> None:
+        """The MCAP thread's work: a batch's messages (``None``: close the chunk) into the file, in order."""
+        try:
+            for entry in batch:
+                if entry is None:
+                    self._mcap.flush()
+                    continue
+                topic, msg_type, t_ns, data = entry
+                self._mcap.add_message(channel_id=self._channel(topic, msg_type), log_time=t_ns,
+                                       publish_time=t_ns, data=data)
+        except Exception as exc:  # kept like the encoding thread's
+            self.error = exc
 
     def _handle(self, item) -> None:
         handler = getattr(self, f"_on_{item[0]}", None)
