@@ -71,7 +71,9 @@ def _read_messages(path: Path):
 
 class TableCollector:
     """Messages of a session gathered per table, one method per topic: ``add`` each message in the order
-    it is written, then ``result`` builds the tables.
+    it is written (or, for the IR frames and the robot and spindle blocks the writer encodes itself,
+    ``add_ir`` / ``add_robot`` / ``add_spindle`` with the values it encoded: the same rows, without
+    decoding the messages back), then ``result`` builds the tables.
 
     After ``stream_to(folder, ...)`` the three tables that grow with the recording's length (force and
     audio at the DAQ rate, the IR frames) are written to their Parquet files as their messages arrive
