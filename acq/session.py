@@ -285,8 +285,10 @@ class SessionRun:
         (``incomplete``), or writing failed (``failed``, the data so far kept for ``acq recover``)."""
         if self.outcome is not None:
             return self.outcome
-        self._close_devices()
+        # the session ends when it stops acquiring, not when the devices have closed: closing four served
+        # devices on a busy machine takes longer than the DAQ block that acq check allows for at the end
         t_stop = self.clock.now_ns()
+        self._close_devices()
         error = self._close_writer(t_stop, stopped_early)
         notes = self.manifest.notes
         notes.extend(f"device lost: {fam}: {msg}" for fam, msg in self.lost.items())
