@@ -101,11 +101,15 @@ class TableCollector:
     def add(self, topic: str, msg, log_time_ns: int) -> None:
         """One message of ``topic`` (a decoded or a freshly built protobuf message) at ``log_time_ns``."""
         with self._lock:
-            self.messages += 1
-            self.last_t_ns = max(self.last_t_ns, log_time_ns)
+            self._count(1, log_time_ns)
             handler = self.handlers.get(topic)
             if handler is not None:
                 handler(msg)
+
+    def _count(self, messages: int, t_ns: int) -> None:
+        """``messages`` more added, the latest at ``t_ns`` [ns] (under the lock)."""
+        self.messages += messages
+        self.last_t_ns = max(self.last_t_ns, t_ns)
 
     def stream_to(self, folder: Path, *, daq_t_first_ns: int, audio_scale: float = 1.0) -> None:
         """Write force, audio and IR into ``folder`` from now on (what was added before goes first).
@@ -180,8 +184,7 @@ class TableCollector:
     def add_ir(self, t_ns: int, frame_index: int, width: int, height: int, raw: bytes) -> None:
         """One IR frame's row, as ``add`` of its ``/thermal/raw`` message would give it."""
         with self._lock:
-            self.messages += 1
-            self.last_t_ns = max(self.last_t_ns, int(t_ns))
+            self._count(1, int(t_ns))
             self._ir_row((int(t_ns), int(frame_index), int(width), int(height), raw))
 
     def add_robot(self, t_ns, q, q_cmd, tcp_pos, tcp_quat, tcp_pos_cmd) -> None:
@@ -191,8 +194,7 @@ class TableCollector:
         if n == 0:
             return
         with self._lock:
-            self.messages += 4 * n
-            self.last_t_ns = max(self.last_t_ns, int(np.max(t_ns)))
+            self._count(4 * n, int(np.max(t_ns)))
             self.rob["t_ns"].extend(np.asarray(t_ns, dtype=np.int64).tolist())
             self.rob["q"].extend(np.asarray(q, dtype=np.float64).tolist())
             self.rob["q_cmd"].extend(np.asarray(q_cmd, dtype=np.float64).tolist())
@@ -206,8 +208,7 @@ class TableCollector:
         if n == 0:
             return
         with self._lock:
-            self.messages += n
-            self.last_t_ns = max(self.last_t_ns, int(np.max(t_ns)))
+            self._count(n, int(np.max(t_ns)))
             for k, v in (("t_ns", np.asarray(t_ns, dtype=np.int64)), ("n_cmd", np.asarray(n_cmd, dtype=np.float64)),
                          ("n_meas", np.asarray(n_meas, dtype=np.float64)), ("fault", np.asarray(fault, dtype=bool))):
                 self.spin[k].extend(v.tolist())
