@@ -96,6 +96,7 @@ def ray_cluster():
     """A Ray head of 2 CPUs on this machine (``ray start --head --block``, its own temp dir) -> its address,
     which the tests' ``--ray-address`` joins as a driver joins a cluster. Shared by the tests marked
     ``xdist_group("ray")`` (one test process); stopped by ending that one ``ray start`` process."""
+    import secrets
     import shutil
     import socket
     import subprocess
@@ -111,6 +112,13 @@ def ray_cluster():
                                                       "dashboard-agent-grpc-port", "dashboard-agent-listen-port",
                                                       "runtime-env-agent-port", "ray-client-server-port")]
     temp = tempfile.mkdtemp(prefix="rt-ray-", dir="/tmp")  # short: Ray's socket paths must stay < 108 bytes
+    # Ray 2.61 and later refuse a cluster without an authentication token: the head and this process (and
+    # the commands the tests start) read one from a file of the cluster's own; earlier Rays ignore it
+    token = Path(temp) / "auth_token"
+    token.write_text(secrets.token_hex(32))
+    token.chmod(0o600)
+    before = os.environ.get("RAY_AUTH_TOKEN_PATH")
+    os.environ["RAY_AUTH_TOKEN_PATH"] = str(token)
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(root), os.environ.get("PYTHONPATH", "")]),
            "RAY_USAGE_STATS_ENABLED": "0"}
     head = subprocess.Popen([str(Path(sys.executable).with_name("ray")), "start", "--head", "--block", "--num-cpus",
@@ -134,4 +142,8 @@ def ray_cluster():
         except subprocess.TimeoutExpired:
             head.kill()
             head.wait()
+        if before is None:
+            os.environ.pop("RAY_AUTH_TOKEN_PATH", None)
+        else:
+            os.environ["RAY_AUTH_TOKEN_PATH"] = before
         shutil.rmtree(temp, ignore_errors=True)

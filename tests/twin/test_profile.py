@@ -5,9 +5,10 @@ the two share every other random draw, so their difference is the nuisance alone
 (2.6-3 s of plant time).
 """
 
-import hashlib
 import json
 import math
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -41,39 +42,50 @@ def _phys(block):
 # ---- ideal = the plant before profiles ---------------------------------------------------------------
 _FIELDS = ["daq_volts", "ir_raw", "ir_t_s", "ir_occluded", "q", "q_cmd", "tcp_pos", "n_meas", "dT", "layer",
            "hardness", "depth_mm", "cutting", "robot_t_s", "spindle_t_s", "force_mean_n"]
-#: SHA-256 (first 16 hex digits) of the blocks the plant produced before profiles existed (commit 1f52f62),
-#: with two changes of the physics since, in both profiles: the cutting zone's heating settles over a
-#: travel, not a time (``twin.thermal.ThermalLag``), and the hardness is that of the mix of layers the
-#: ball's leading half engages (``twin.response.engaged_layer_share``). Recorded with the numpy and scipy builds pinned in
-#: ``constraints.txt`` on the development VM; another build or CPU can round differently (an unpinned
-#: numpy 2.4.6 did), then re-record them.
-_BEFORE = {("rib-01", 5, 5.0, True): "7fca25d949dfd7dd", ("rib-02", 1, 3.0, True): "1d0d76af8e43a735",
-           ("rib-03", 2, 4.0, False): "ae77cfbdea4d97ea"}
+#: Per field of the blocks of three cuts: (size, sum, sum of |x|, sum of x^2) of the plant before profiles
+#: existed (commit 1f52f62), with two changes of the physics since, in both profiles: the cutting zone's
+#: heating settles over a travel, not a time (``twin.thermal.ThermalLag``), and the hardness is that of the
+#: mix of layers the ball's leading half engages (``twin.response.engaged_layer_share``). Until 2026-12 they
+#: were SHA-256 digests of the bytes, which another CPU breaks: numpy's vector code rounds a last bit
+#: differently on an AVX2 machine than on an AVX-512 one, and the recursions carry it on. These sums were
+#: recorded (``python tests/twin/test_profile.py --record``) from the code that had matched the digests,
+#: and are compared to 1e-7: a changed constant or equation moves them by far more, a last bit (or an IR
+#: count rounded the other way) by far less.
+REFERENCE = Path(__file__).with_name("ideal_plant_reference.json")
+CUTS = {"rib-01 seed 5 5.0 mm/s irrigated": ("rib-01", 5, 5.0, True),
+        "rib-02 seed 1 3.0 mm/s irrigated": ("rib-02", 1, 3.0, True),
+        "rib-03 seed 2 4.0 mm/s dry": ("rib-03", 2, 4.0, False)}
 
 
-def _digest(block) -> str:
-    h = hashlib.sha256()
+def _summary(block) -> dict[str, list[float]]:
+    out = {}
     for name in _FIELDS:
-        a = np.ascontiguousarray(getattr(block, name))
-        h.update(name.encode())
-        h.update(str(a.dtype).encode())
-        h.update(a.tobytes())
-    return h.hexdigest()[:16]
+        a = np.asarray(getattr(block, name), dtype=np.float64).ravel()
+        out[name] = [float(a.size), float(a.sum()), float(np.abs(a).sum()), float(np.dot(a, a))]
+    return out
 
 
-@pytest.mark.parametrize("key", list(_BEFORE))
-def test_ideal_profile_is_bit_identical_to_the_plant_before_profiles(key):
-    spec_id, seed, v_f, irrigated = key
+def _cut(key, profile):
+    spec_id, seed, v_f, irrigated = CUTS[key]
     rig = TwinRig() if irrigated else TwinRig(irrigation=False)
     n, a_p = (20_000, 1.0) if irrigated else (25_000, 1.5)
-    plant = TwinPlant(specimen_from_id(spec_id), seed=seed, rig=rig, profile=IDEAL)
-    block = plant.advance_to(2.6, controller=LineProtocol(v_f=v_f, n=n, a_p=a_p, pre_cut_s=0.4, settle_s=0.1))
+    plant = TwinPlant(specimen_from_id(spec_id), seed=seed, rig=rig, profile=profile)
+    return plant.advance_to(2.6, controller=LineProtocol(v_f=v_f, n=n, a_p=a_p, pre_cut_s=0.4, settle_s=0.1))
+
+
+def _matches(summary, reference) -> list[str]:
+    """The fields whose statistics differ from the reference's by more than 1e-7 (relative)."""
+    return [k for k, ref in reference.items() if not np.allclose(summary[k], ref, rtol=1e-7, atol=1e-9)]
+
+
+@pytest.mark.parametrize("key", list(CUTS))
+def test_ideal_profile_is_the_plant_before_profiles(key):
+    reference = json.loads(REFERENCE.read_text())[key]
+    block = _cut(key, IDEAL)
     assert block.cutting.sum() > 100
-    assert _digest(block) == _BEFORE[key]
+    assert _matches(_summary(block), reference) == []
     # and the realistic plant is a different one
-    plant = TwinPlant(specimen_from_id(spec_id), seed=seed, rig=rig, profile=REAL)
-    block = plant.advance_to(2.6, controller=LineProtocol(v_f=v_f, n=n, a_p=a_p, pre_cut_s=0.4, settle_s=0.1))
-    assert _digest(block) != _BEFORE[key]
+    assert {"daq_volts", "ir_raw", "dT", "n_meas"} <= set(_matches(_summary(_cut(key, REAL)), reference))
 
 
 def test_every_switch_gates_its_nuisance():
@@ -290,3 +302,8 @@ def test_acq_twin_rig_passes_profile_and_wear_and_describes_them():
     assert d["profile"] == IDEAL.to_dict() and d["tool_wear_mm3"] == 120.0 and d["specimen"]["transect"] == 3
     json.dumps(d)
     assert AcqTwinRig("rib-01", seed=2).describe()["profile"]["name"] == "realistic"
+
+
+if __name__ == "__main__" and sys.argv[1:] == ["--record"]:
+    REFERENCE.write_text(json.dumps({k: _summary(_cut(k, IDEAL)) for k in CUTS}, indent=1) + "\n")
+    print(f"wrote {REFERENCE}")
