@@ -283,7 +283,9 @@ def import_cmd(mapping, out, session_id, overwrite, template_kind):
               f"states", highlight=False)
     al = res.manifest.provenance.get("alignment", {}).get("thermal", {})
     if str(al.get("method", "")).startswith("onset"):
-        err.print(f"IR clock offset estimated from the cut: {al['offset_s']:+.3f} s +/- {al['uncertainty_s']:.3f} s "
+        where = "at the robot's tool tip" if al.get("source") == "tool tip" else "whole-frame hot spot"
+        err.print(f"IR clock offset estimated from the cut ({where}): {al['offset_s']:+.3f} s +/- "
+                  f"{al['uncertainty_s']:.3f} s "
                   "(statistical; where the absolute offset matters, declare a trigger channel, or "
                   "clock = 'shared' with offset_s)",
                   highlight=False)

@@ -57,8 +57,9 @@ def ir_clock_line(al: dict) -> str:
         return f"IR clock: from the trigger channel {al.get('channel')!r} (within one DAQ sample)"
     if method.startswith("onset"):
         flag = "" if al.get("consistent", True) else "; FLAGGED: the fit broke the physical window, not to be trusted"
+        where = ", at the robot's tool tip" if al.get("source") == "tool tip" else ", from the frames' hot spot"
         return (f"IR clock: estimated from the cut, offset {al['offset_s']:+.3f} s +/- {al['uncertainty_s']:.3f} s"
-                f"{flag}")
+                f"{where}{flag}")
     if method == "declared":
         return f"IR clock: declared in the mapping (offset {al.get('offset_s', 0.0):+.3f} s)"
     return "IR clock: no IR stream"

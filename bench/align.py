@@ -6,10 +6,16 @@ stack whose times are on a camera clock shifted by a random known offset, a ROS 
 
 * the onset difference alone (the force envelope's rise against the hot spot's rise), which carries the
   hot spot's delay behind the force (the cut surface is in the shank's shadow at first);
-* ``acq import``'s estimate: that difference refined by the fit of the frames after the cut settles.
+* the hot spot's fit: that difference refined by the fit of the frames after the cut settles (what
+  ``acq import`` gives without a robot pose or a pinhole calibration);
+* ``acq import``'s estimate with both: refined at the robot's tool tip (``acq.importer.align_tool``).
 
-The unit is the session, one per specimen (no repeats of one specimen); the errors are absolute (the
-estimate minus the injected offset). ``uncertainty_s`` is checked as well: the share of sessions whose
+The error is the imported frame times minus the times each frame was exposed (the twin's
+``truth_ir.parquet``): what an alignment is for, the frames' content on the force's clock. The twin's
+realistic rig declares 50 ms of its camera's 70 ms latency, so the recorded session stamps its frames
+20 ms after exposure, and an estimate of the injected clock offset alone would read 20 ms higher than
+this error; the error against the injected offset is printed as well. The unit is the session, one per
+specimen (no repeats of one specimen). ``uncertainty_s`` is checked as well: the share of sessions whose
 error is within twice it.
 
     PYTHONPATH=. python bench/align.py [--specimens rib-17,rib-18,...] [--feeds 2.5,3.5,...] [--seconds 12]
@@ -22,12 +28,13 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+import polars as pl
 
 from acq.importer import ImportConfig, run_import
 from acq.importer.export_fixture import ExportOptions, export_session
 from acq.recorder import RecordConfig, record
 
-SPECIMENS = "rib-25,rib-26,rib-27,rib-28,rib-29,rib-30,rib-31,rib-32"  # ids no development run used
+SPECIMENS = "rib-33,rib-34,rib-35,rib-36,rib-37,rib-38,rib-39,rib-40"  # ids no development run used
 FEEDS = "2.5,3.5,3.0,2.0,4.5,1.5,5.0,3.0"
 
 
@@ -36,11 +43,16 @@ def measure(specimen: str, v_f: float, seed: int, seconds: float, work: Path) ->
     rec = record(RecordConfig(out=work / "rec", specimen=specimen, v_f=v_f, duration_s=seconds, seed=seed,
                               session_id=f"{specimen}-{seed}"))
     mapping = export_session(rec.path, work / f"x-{specimen}-{seed}", ExportOptions(ir_offset_s=offset))
-    a = run_import(ImportConfig(mapping=mapping, out=work / "imp", overwrite=True)).manifest
-    al = a.provenance["alignment"]["thermal"]
+    imp = run_import(ImportConfig(mapping=mapping, out=work / "imp", overwrite=True))
+    al = imp.manifest.provenance["alignment"]["thermal"]
+    exposed = pl.read_parquet(rec.path / "truth_ir.parquet")["exposure_t_ns"].to_numpy()
+    err = float(np.median(pl.read_parquet(imp.path / "ir.parquet")["t_ns"].to_numpy() - exposed)) / 1e9
     onset_only = (al["force_onset_ns"] - al["ir_onset_own_clock_ns"]) / 1e9
-    return {"specimen": specimen, "v_f": v_f, "injected_s": offset, "onset_err_s": -onset_only - offset,
-            "fit_err_s": -al["offset_s"] - offset, "unc_s": al["uncertainty_s"], "consistent": al["consistent"],
+    to_exposure = err - (al["offset_s"] - onset_only)  # the onset difference alone, against the exposures
+    hot = err - (al["offset_s"] - al.get("hot_spot_offset_s", al["offset_s"]))
+    return {"specimen": specimen, "v_f": v_f, "injected_s": offset, "onset_err_s": to_exposure, "hot_err_s": hot,
+            "fit_err_s": err, "offset_err_s": -al["offset_s"] - offset, "unc_s": al["uncertainty_s"],
+            "consistent": al["consistent"], "source": al.get("source", "hot spot"),
             "unwidened_unc_s": al.get("unwidened_uncertainty_s", al["uncertainty_s"])}
 
 
@@ -59,19 +71,21 @@ def main() -> None:
         for i, (sp, vf) in enumerate(zip(specimens, feeds)):
             rows.append(measure(sp, vf, args.seed + i, args.seconds, Path(tmp)))
             r = rows[-1]
-            print(f"{sp:10s} v_f {vf:3.1f} mm/s  injected {r['injected_s']:+.3f} s  onset difference error "
-                  f"{r['onset_err_s'] * 1e3:+8.1f} ms  fitted error {r['fit_err_s'] * 1e3:+8.1f} ms  "
-                  f"(uncertainty {r['unc_s'] * 1e3:.1f} ms)" + ("" if r["consistent"] else
+            print(f"{sp:10s} v_f {vf:3.1f} mm/s  injected {r['injected_s']:+.3f} s  errors: onset difference "
+                  f"{r['onset_err_s'] * 1e3:+8.1f} ms, hot spot fit {r['hot_err_s'] * 1e3:+7.1f} ms, acq import "
+                  f"({r['source']}) {r['fit_err_s'] * 1e3:+7.1f} ms (uncertainty {r['unc_s'] * 1e3:.1f} ms; "
+                  f"against the injected offset {r['offset_err_s'] * 1e3:+.1f} ms)" + ("" if r["consistent"] else
                   f"  FLAGGED: broke the physical window (uncertainty {r['unwidened_unc_s'] * 1e3:.1f} ms before "
                   "the window widened it)"), flush=True)
-    on = np.abs([r["onset_err_s"] for r in rows]) * 1e3
-    fit = np.abs([r["fit_err_s"] for r in rows]) * 1e3
+    on, hot, fit = (np.abs([r[k] for r in rows]) * 1e3 for k in ("onset_err_s", "hot_err_s", "fit_err_s"))
     cover = lambda u: int(sum(abs(r["fit_err_s"]) <= 2 * r[u] for r in rows))  # noqa: E731
-    print(f"\n{len(rows)} specimens | onset difference | acq import's fit | ratio")
-    print(f"median |error| | {np.median(on):.1f} ms | {np.median(fit):.1f} ms | {np.median(on) / np.median(fit):.1f}x")
-    print(f"max |error| | {on.max():.1f} ms | {fit.max():.1f} ms | {on.max() / fit.max():.1f}x")
+    print(f"\n{len(rows)} specimens, error against the exposures | onset difference | hot spot fit | acq import | "
+          "ratio hot spot / acq import")
+    print(f"median |error| | {np.median(on):.1f} ms | {np.median(hot):.1f} ms | {np.median(fit):.1f} ms | "
+          f"{np.median(hot) / np.median(fit):.1f}x")
+    print(f"max |error| | {on.max():.1f} ms | {hot.max():.1f} ms | {fit.max():.1f} ms | {hot.max() / fit.max():.1f}x")
     for lim in (10, 30):
-        print(f"within {lim} ms | {int(np.sum(on <= lim))} | {int(np.sum(fit <= lim))} |")
+        print(f"within {lim} ms | {int(np.sum(on <= lim))} | {int(np.sum(hot <= lim))} | {int(np.sum(fit <= lim))} |")
     print(f"error within 2 x its uncertainty: {cover('unc_s')} of {len(rows)} ({cover('unwidened_unc_s')} without "
           f"the physical window's widening); flagged as breaking the window: "
           f"{sum(not r['consistent'] for r in rows)}")

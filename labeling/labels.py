@@ -94,40 +94,85 @@ def label_session(session, config: LabelConfig = LabelConfig()) -> SessionLabels
     cam_dev = m.devices["thermal_camera"]
     cal = cam_dev["calibration"]
     cam = CameraModel.from_calibration(cal, cam_dev["width"], cam_dev["height"])
+    robot = session.robot.sort("t_ns")
+    acts = session.actions().sort("t_ns")
+    frames_t = session.ir["t_ns"].to_numpy()
+    at_frames = lambda k: asof(acts["t_ns"].to_numpy(), acts[k].to_numpy(), frames_t, float(acts[k][0]))  # noqa: E731
+    ft = session.force["t_ns"].to_numpy()
+    env_t, env = force_envelope(ft, session.force.select(["fx", "fy", "fz"]).to_numpy())
+    rise, flag, baseline = fresh_surface_rise(
+        frames_t, (raw for _, raw in session.iter_ir_frames()), cam, cal, _saline_temp_c(m),
+        robot["t_ns"].to_numpy(), robot.select(["x", "y", "z"]).to_numpy(),
+        robot.select(["qx", "qy", "qz", "qw"]).to_numpy(), at_frames("a_p"), at_frames("v_f"), env_t, env, config)
+    ok = flag == FLAG_OK
+    sp = session.spindle.sort("t_ns")
+    power = env * np.interp(env_t, sp["t_ns"].to_numpy(), sp["n_meas"].to_numpy()) / 1e4
+    cut = env > cutting_level(env, config)
+    latency = estimate_latency(frames_t, np.nan_to_num(rise), ok, env_t, power, config) if cut.any() else 0.0
+    t_comp = frames_t - int(round(latency * 1e9))
+    frames = pl.DataFrame({"t_ns": t_comp, "t_ns_recorded": frames_t, "rise_k": rise,
+                           "dT_label": np.where(ok, rise, np.nan), "label_ok": ok,
+                           "label_flag": flag.astype(str)})
+    return SessionLabels(frames, float(latency), baseline)
+
+
+def cutting_level(env: np.ndarray, config: LabelConfig = LabelConfig()) -> float:
+    """F_rms [N] above which the burr is cutting: ``config.cutting_force_n``, or five times the median of the
+    envelope's first twentieth (the tool in air) where that is higher."""
+    return max(config.cutting_force_n, 5 * float(np.median(env[: max(1, len(env) // 20)])))
+
+
+def fresh_surface_rise(frames_t, frames, cam: CameraModel, cal: dict, saline_c: float | None, robot_t, tip, quat,
+                       a_p_mm, v_f_mm_s, env_t, env, config: LabelConfig = LabelConfig()):
+    """Rise [K] of the freshly cut surface next to the tool in each IR frame, and why a frame is no label.
+
+    Parameters
+    ----------
+    frames_t : (n,) int64
+        Frame times [ns] on the clock of ``robot_t`` and ``env_t``.
+    frames : iterable of (H, W) uint16
+        The raw frames (Kelvin x ``raw_per_kelvin``), in order.
+    cam, cal : CameraModel, dict
+        The camera model and its calibration (``emissivity``, ``reflected_temp_k``, ``raw_per_kelvin``).
+    saline_c : float or None
+        The irrigation saline's temperature [C] (a splash reads it), None when not irrigated.
+    robot_t, tip, quat : (r,) int64, (r, 3), (r, 4)
+        Robot state times [ns], tool tip [m] and orientation (xyzw) in the camera's world frame.
+    a_p_mm, v_f_mm_s : (n,)
+        Depth of cut [mm] and feed [mm/s] in force at each frame.
+    env_t, env : (e,)
+        Block times [ns] and F_rms [N] of the force envelope (:func:`force_envelope`).
+
+    Returns
+    -------
+    rise : (n,) float
+        Hottest-k mean of the region minus the pre-cut baseline [K] (NaN where there is no region).
+    flag : (n,) object
+        ``FLAG_OK`` or the reason the frame is no label.
+    baseline : float
+        The region's median before the first cut [C].
+    """
     eps = float(cal.get("emissivity", 0.95))
     t_refl = float(cal.get("reflected_temp_k", 295.15))
     raw_per_k = float(cal.get("raw_per_kelvin", 64))
-    saline_c = _saline_temp_c(m)
-
-    robot = session.robot.sort("t_ns")
-    rt = robot["t_ns"].to_numpy()
-    tip = robot.select(["x", "y", "z"]).to_numpy()
-    quat = robot.select(["qx", "qy", "qz", "qw"]).to_numpy()
-    acts = session.actions().sort("t_ns")
-    frames_t = session.ir["t_ns"].to_numpy()
-    a_p = asof(acts["t_ns"].to_numpy(), acts["a_p"].to_numpy(), frames_t, float(acts["a_p"][0]))
-
-    ft = session.force["t_ns"].to_numpy()
-    fxyz = session.force.select(["fx", "fy", "fz"]).to_numpy()
-    env_t, env = force_envelope(ft, fxyz)
-    noise = np.median(env[: max(1, len(env) // 20)])
-    cutting_level = max(config.cutting_force_n, 5 * noise)
-    cut_env = env > cutting_level
+    to_celsius = lambda raw: raw_to_celsius(raw, emissivity=eps, reflected_temp_k=t_refl,  # noqa: E731
+                                            raw_per_kelvin=raw_per_k)
+    cut_env = env > cutting_level(env, config)
     first_cut_ns = env_t[np.argmax(cut_env)] if cut_env.any() else None
     cutting_at = np.interp(frames_t, env_t, cut_env.astype(float)) > 0.5
 
-    tip_f = _interp_rows(rt, tip, frames_t)
-    axis_f = -_quat_to_axis(_interp_rows(rt, quat, frames_t))  # tip -> spindle
+    tip_f = _interp_rows(robot_t, tip, frames_t)
+    axis_f = -_quat_to_axis(_interp_rows(robot_t, quat, frames_t))  # tip -> spindle
     surface = tip_f.copy()
-    surface[:, 2] += a_p * 1e-3
+    surface[:, 2] += np.asarray(a_p_mm, dtype=float) * 1e-3
 
     n = len(frames_t)
     hot = np.full(n, np.nan)
     med = np.full(n, np.nan)
     flag = np.array([FLAG_OK] * n, dtype=object)
-    for i, (_, raw) in enumerate(session.iter_ir_frames()):
-        temp = raw_to_celsius(raw, emissivity=eps, reflected_temp_k=t_refl, raw_per_kelvin=raw_per_k)
-        hot[i], med[i], flag[i] = region_stats(temp, cam, surface[i], tip_f[i], axis_f[i], saline_c, config)
+    for i, raw in enumerate(frames):
+        hot[i], med[i], flag[i] = region_stats(raw, cam, surface[i], tip_f[i], axis_f[i], saline_c, config,
+                                               to_celsius=to_celsius)
 
     pre = (frames_t < first_cut_ns) if first_cut_ns is not None else np.ones(n, bool)
     pre_ok = pre & (flag == FLAG_OK)
@@ -142,23 +187,14 @@ def label_session(session, config: LabelConfig = LabelConfig()) -> SessionLabels
     after_cut = (frames_t > first_cut_ns) if first_cut_ns is not None else np.zeros(n, bool)
     flag[(flag == FLAG_OK) & after_cut & ~cutting_at] = "not_cutting"
     # the cutter covers the surface it has just cut until it has moved on by about its radius
-    v_f = asof(acts["t_ns"].to_numpy(), acts["v_f"].to_numpy(), frames_t, float(acts["v_f"][0]))
     onsets = env_t[1:][np.diff(cut_env.astype(int)) == 1] if cut_env.any() else np.array([], np.int64)
     if cut_env[0]:
         onsets = np.r_[env_t[0], onsets]
+    v_f = np.asarray(v_f_mm_s, dtype=float)
     for t_on in onsets:
         hide = (frames_t >= t_on) & (frames_t < t_on + config.exposed_after_mm / np.maximum(v_f, 0.1) * 1e9)
         flag[(flag == FLAG_OK) & hide] = "not_exposed"
-
-    ok = flag == FLAG_OK
-    sp = session.spindle.sort("t_ns")
-    power = env * np.interp(env_t, sp["t_ns"].to_numpy(), sp["n_meas"].to_numpy()) / 1e4
-    latency = estimate_latency(frames_t, np.nan_to_num(rise), ok, env_t, power, config) if first_cut_ns else 0.0
-    t_comp = frames_t - int(round(latency * 1e9))
-    frames = pl.DataFrame({"t_ns": t_comp, "t_ns_recorded": frames_t, "rise_k": rise,
-                           "dT_label": np.where(ok, rise, np.nan), "label_ok": ok,
-                           "label_flag": flag.astype(str)})
-    return SessionLabels(frames, float(latency), baseline)
+    return rise, flag, baseline
 
 
 def _saline_temp_c(manifest) -> float | None:

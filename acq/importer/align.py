@@ -1,5 +1,9 @@
 """Offset between the force and the IR clocks when they share none: from the onset of cutting.
 
+This module reads the whole frame's hot spot; where the recording has the robot's tool pose and a pinhole
+calibration, ``acq.importer.align_tool`` then refines its answer at the tool tip, with the labeller's
+region of the fresh surface.
+
 In the spirit of the labeller's latency estimate (``labeling.labels.estimate_latency``): the IR hot spot
 (mean of the hottest pixels of each frame, minus its pre-cut level) is modelled as a linear combination
 of first-order lags (0.3, 1 and 4 s: bone's fast and slow heating) of the force envelope (RMS of the
@@ -36,7 +40,7 @@ approximate, so on the twin's ribs estimates that fit well still miss by a few m
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Iterable, Iterator
 
 import numpy as np
@@ -47,6 +51,8 @@ from schemas.errors import DataError
 HOP = 256
 TOP_K = 5
 LAGS_S = (0.3, 1.0, 4.0)
+#: offsets searched [s] (relative to the onsets' difference; positive: the IR later)
+SEARCH_S = (-0.5, 3.0)
 
 
 @dataclass(frozen=True)
@@ -62,14 +68,23 @@ class Alignment:
     consistent: bool = True  # False: the best fit broke the physical window (module doc)
     window_s: tuple[float, float] = (float("-inf"), float("inf"))  # offsets the physics allows [s]
     unwidened_s: float | None = None  # the uncertainty before the window widened it (when it did) [s]
+    #: where it came from: the hot spot of the whole frame, or the fresh surface at the tool tip
+    #: (``acq.importer.align_tool``), which then keeps the hot spot's answer in ``hot_spot_offset_s``
+    source: str = "hot spot"
+    hot_spot_offset_s: float | None = None
+    explained: float | None = None  # the tool fit's share of the rise's frame-to-frame changes (R^2)
 
     def to_dict(self) -> dict:
-        out = {"method": "onset of cutting (force rise vs IR hot spot, refined by a fit after the cut settles)",
+        how = ("refined by a fit after the cut settles" if self.source == "hot spot" else
+               "refined by the fresh surface at the robot's tool tip, the labeller's region")
+        out = {"method": f"onset of cutting (force rise vs IR hot spot, {how})", "source": self.source,
                "offset_s": self.offset_ns / 1e9, "uncertainty_s": self.uncertainty_s,
                "force_onset_ns": self.force_onset_ns, "ir_onset_own_clock_ns": self.ir_onset_ns,
                "frames_used": self.frames_used, "statistical_uncertainty_s": self.statistical_s,
                "consistent": self.consistent,
                "window_s": [v if np.isfinite(v) else None for v in self.window_s]}
+        if self.source != "hot spot":
+            out["hot_spot_offset_s"], out["explained"] = self.hot_spot_offset_s, self.explained
         if not self.consistent:
             out["unwidened_uncertainty_s"] = self.unwidened_s
             out["note"] = ("the best fit put the hot spot before the force or its peak after the cut; its "
@@ -167,11 +182,13 @@ def _profile(grid, t_ns, dy, keep, env_t, basis) -> np.ndarray:
     return out
 
 
-def _search(coarse_grid, step_s, t_ns, dy, env_t, basis) -> tuple[float, float]:
+def _search(coarse_grid, step_s, t_ns, dy, env_t, basis, usable=None) -> tuple[float, float]:
     """(best offset [s], its profile half width [s]) on ``coarse_grid``, refined on a ``step_s`` grid around
-    its minimum; a second pass drops the frame pairs the first could not explain (splashes)."""
+    its minimum, over the frame pairs ``usable`` (all when None); a second pass drops the pairs the first
+    could not explain (splashes)."""
     coarse_step = float(coarse_grid[1] - coarse_grid[0]) if len(coarse_grid) > 1 else step_s
-    keep = np.ones(len(dy), bool)
+    usable = np.ones(len(dy), bool) if usable is None else usable
+    keep = usable
     for last in (False, True):
         res_c = _profile(coarse_grid, t_ns, dy, keep, env_t, basis)
         centre = coarse_grid[int(np.argmin(res_c))]
@@ -180,7 +197,7 @@ def _search(coarse_grid, step_s, t_ns, dy, env_t, basis) -> tuple[float, float]:
         best = int(np.argmin(res))
         r = dy - _fit(t_ns + grid[best] * 1e9, dy, keep, env_t, basis)
         if not last:
-            keep = np.abs(r) <= 4 * 1.4826 * np.median(np.abs(r)) + 1e-9
+            keep = usable & (np.abs(r) <= 4 * 1.4826 * np.median(np.abs(r[usable])) + 1e-9)
     sigma2 = res[best] / max(1, int(keep.sum()) - len(LAGS_S))  # on the pairs the profile was made of
     r = r[keep]
     rho = float(np.corrcoef(r[:-1], r[1:])[0, 1]) if len(r) > 2 and np.std(r) > 0 else 0.0
@@ -191,7 +208,7 @@ def _search(coarse_grid, step_s, t_ns, dy, env_t, basis) -> tuple[float, float]:
 
 
 def estimate_offset(env_t: np.ndarray, env: np.ndarray, ir_t_own: np.ndarray, hot: np.ndarray, *,
-                    search_s: tuple[float, float] = (-0.5, 3.0), settle_s: float = 2.5, step_s: float = 1e-3,
+                    search_s: tuple[float, float] = SEARCH_S, settle_s: float = 2.5, step_s: float = 1e-3,
                     coarse_step_s: float = 5e-3, force_floor_n: float = 1.0,
                     hot_floor_k: float = 0.5) -> Alignment:
     """The offset [ns] that puts IR frames (own clock ``ir_t_own``) on the DAQ clock of the envelope.
@@ -224,13 +241,23 @@ def estimate_offset(env_t: np.ndarray, env: np.ndarray, ir_t_own: np.ndarray, ho
     coarse_grid = np.arange(search_s[0], search_s[1] + coarse_step_s / 2, coarse_step_s)
     best, unc = _search(coarse_grid, step_s, t_use + coarse, dy, env_t, basis)
     lo, hi = physical_window(env_t, _above(env, force_floor_n, n_pre)[0], ir_t_own + coarse, hot, i_f, i_h, fps)
-    consistent = lo <= best <= hi
-    total = float(np.hypot(unc, 0.5 / fps))  # the frames' resolution (module doc)
+    window = (lo + coarse / 1e9, hi + coarse / 1e9)
+    return judged(coarse + int(round(best * 1e9)), unc, fps, window, search_s, coarse,
+                  Alignment(0, 0.0, int(env_t[i_f]), int(ir_t_own[i_h]), int(use.sum())))
+
+
+def judged(offset_ns: int, statistical_s: float, fps: float, window: tuple[float, float], search_s, coarse_ns: int,
+           base: Alignment, **fields) -> Alignment:
+    """``base`` with the offset [ns], its uncertainty (``statistical_s`` and half a frame period in quadrature)
+    and the physical window's verdict (module doc, step 4); ``window`` and ``search_s`` [s], the window on
+    the DAQ clock, the search relative to the onset difference ``coarse_ns``."""
+    best = offset_ns / 1e9
+    consistent = window[0] <= best <= window[1]
+    total = float(np.hypot(statistical_s, 0.5 / fps))  # the frames' resolution (module doc)
     unwidened = None
     if not consistent:  # the whole window (within the search) inside one uncertainty of the estimate
-        far = max(abs(best - max(lo, search_s[0])), abs(min(hi, search_s[1]) - best))
+        c = coarse_ns / 1e9
+        far = max(abs(best - max(window[0], c + search_s[0])), abs(min(window[1], c + search_s[1]) - best))
         unwidened, total = total, max(total, far)
-    offset = coarse + int(round(best * 1e9))
-    window = (lo + coarse / 1e9, hi + coarse / 1e9)
-    return Alignment(offset, total, int(env_t[i_f]), int(ir_t_own[i_h]), int(use.sum()), unc, consistent, window,
-                     unwidened)
+    return replace(base, offset_ns=int(offset_ns), uncertainty_s=total, statistical_s=float(statistical_s),
+                   consistent=consistent, window_s=window, unwidened_s=unwidened, **fields)

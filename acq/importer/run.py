@@ -25,6 +25,7 @@ from ..derive import audio_scale
 from ..devices.base import RobotBlock, ThermalFrame
 from ..session import MCAP_NAME, finalise_session
 from ..writer import McapSessionWriter, WriterError
+from .actions import action_events
 from .mapping import Mapping, load_mapping
 from .sources import Sources, open_sources
 
@@ -145,24 +146,6 @@ def _upto(writer: McapSessionWriter, src: Sources, frames, cursor: dict, end: in
             part = type(blk)(*(getattr(blk, f)[a:b] for f in blk.__dataclass_fields__))
             (writer.add_robot if isinstance(blk, RobotBlock) else writer.add_spindle)(part)
             cursor[key] = b
-
-
-def action_events(m: Mapping, t0: int) -> list[tuple[int, dict]]:
-    """``(t_ns, detail)`` of each action in force: constant, schedule steps, or the changes of a column."""
-    from .table import read_columns, to_ns
-
-    if m.actions.kind != "column":
-        return [(t0 + int(round(t_s * 1e9)), {"v_f": v, "n": n, "a_p": a, "source": "import"})
-                for t_s, v, n, a in m.actions.steps]
-    c = m.actions.columns
-    got = read_columns(m.actions.file, [c["t"], c["v_f"], c["n"], c["a_p"]])
-    t = to_ns(got[c["t"]], "ns")
-    vals = np.stack([np.asarray(got[c[k]], dtype=np.float64) for k in ("v_f", "n", "a_p")], axis=1)
-    keep = np.r_[True, np.any(np.diff(vals, axis=0) != 0, axis=1)] if len(vals) else np.zeros(0, bool)
-    if not keep.any():
-        raise DataError(f"{m.actions.file}: no action rows")
-    return [(int(t[i]), {"v_f": vals[i, 0], "n": vals[i, 1], "a_p": vals[i, 2], "source": "import"})
-            for i in np.flatnonzero(keep)]
 
 
 def build_manifest(m: Mapping, src: Sources, sid: str, t0: int, t_stop: int, sources: list[dict]) -> Manifest:

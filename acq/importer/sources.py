@@ -12,7 +12,9 @@ from schemas.errors import DataError
 from schemas.rig import FORCE_CHANNELS, IR_KELVIN_SCALE
 
 from ..devices.base import RobotBlock, SpindleBlock
-from .align import estimate_offset, force_envelope, hot_spot
+from .actions import action_events
+from .align import SEARCH_S, estimate_offset, force_envelope, hot_spot, judged
+from .align_tool import ToolView, refine_offset
 from .daq import DaqSource
 from .mapping import Mapping, ThermalMap
 from .state import state_blocks
@@ -47,7 +49,9 @@ def open_sources(m: Mapping) -> Iterator[Sources]:
             yield Sources(daq, None, np.empty(0, np.int64), robot, spindle, {"thermal": {"method": "none"}})
             return
         frames = open_frames(m.thermal)
-        t, alignment = frame_times(m.thermal, daq, frames)
+        view = lambda: ToolView.of(m.thermal.calibration, frames.width, frames.height, robot,  # noqa: E731
+                                   action_events(m, daq.t_first_ns), m.rig)
+        t, alignment = frame_times(m.thermal, daq, frames, view)
         yield Sources(daq, frames, t, robot, spindle, {"thermal": alignment})
     finally:
         daq.close()
@@ -55,8 +59,9 @@ def open_sources(m: Mapping) -> Iterator[Sources]:
             frames.close()
 
 
-def frame_times(tm: ThermalMap, daq: DaqSource, frames: FrameSource) -> tuple[np.ndarray, dict]:
-    """Capture times [ns] of every frame on the DAQ clock, and how they were found."""
+def frame_times(tm: ThermalMap, daq: DaqSource, frames: FrameSource, view=lambda: None) -> tuple[np.ndarray, dict]:
+    """Capture times [ns] of every frame on the DAQ clock, and how they were found (``view()``: the
+    recording's ``ToolView`` or None, asked for only when the offset is estimated)."""
     tb = tm.time
     if tb.kind == "trigger":
         t = trigger_times(daq, tb.channel, tb.threshold)
@@ -80,7 +85,7 @@ def frame_times(tm: ThermalMap, daq: DaqSource, frames: FrameSource) -> tuple[np
         k = int(np.argmin(d))
         raise DataError(f"{what}: timestamps not increasing at frame {k + 1}")
     if tb.kind != "trigger" and tb.clock == "own":
-        est = estimate_alignment(daq, frames, t)
+        est = estimate_alignment(daq, frames, t, view())
         t = t + est.offset_ns
         record = est.to_dict() | {"declared_offset_s": tb.offset_s}
     return t.astype(np.int64), record
@@ -99,10 +104,24 @@ def trigger_times(daq: DaqSource, channel: str, threshold: float) -> np.ndarray:
     return daq.sample_t_ns(idx)
 
 
-def estimate_alignment(daq: DaqSource, frames: FrameSource, t_own: np.ndarray):
-    """The onset-of-cutting estimate of the IR clock's offset (``acq.importer.align``)."""
+def estimate_alignment(daq: DaqSource, frames: FrameSource, t_own: np.ndarray, view: ToolView | None = None):
+    """The onset-of-cutting estimate of the IR clock's offset (``acq.importer.align``), refined at the tool
+    tip where ``view`` is given (``acq.importer.align_tool``)."""
     names = [c.name for c in daq.channels]
     idx = np.array([names.index(c) for c in FORCE_CHANNELS[:3]])
     scale = np.array([daq.channels[i].scale for i in idx])
     env_t, env = force_envelope(daq.blocks(SCAN_BLOCK), idx, scale, daq.sample_t_ns, 0.2, daq.fs_hz)
-    return estimate_offset(env_t, env, t_own, hot_spot(frames.frames(), IR_KELVIN_SCALE))
+    est = estimate_offset(env_t, env, t_own, hot_spot(frames.frames(), IR_KELVIN_SCALE))
+    fit = None if view is None else refine_offset(
+        env_t, env, daq.fs_hz, t_own, frames.read, view, (est.force_onset_ns - est.ir_onset_ns) / 1e9,
+        est.offset_ns / 1e9, est.force_onset_ns)
+    if fit is None:
+        return est
+    fps = 1e9 / float(np.median(np.diff(t_own)))
+    onset_ns = est.force_onset_ns - est.ir_onset_ns
+    # not judged by the hot spot's physical window: its onset and peak are the whole frame's, which at a
+    # cut's start reads warm pixels before the force passes its threshold (a right answer broke it)
+    open_window = (float("-inf"), float("inf"))
+    return judged(int(round(fit.offset_s * 1e9)), fit.statistical_s, fps, open_window, SEARCH_S, onset_ns, est,
+                  frames_used=fit.frames_used, source="tool tip", hot_spot_offset_s=est.offset_ns / 1e9,
+                  explained=round(fit.explained, 4))

@@ -90,7 +90,8 @@ def test_acq_info_names_how_the_ir_clock_was_found():
     from acq.inspect import ir_clock_line
 
     est = {"method": "onset of cutting", "offset_s": -0.25, "uncertainty_s": 0.021, "consistent": True}
-    assert ir_clock_line(est) == "IR clock: estimated from the cut, offset -0.250 s +/- 0.021 s"
+    assert ir_clock_line(est) == "IR clock: estimated from the cut, offset -0.250 s +/- 0.021 s, from the frames' hot spot"
+    assert ir_clock_line(est | {"source": "tool tip"}).endswith("0.021 s, at the robot's tool tip")
     assert "FLAGGED" in ir_clock_line(est | {"consistent": False, "uncertainty_s": 0.54})
     assert "trigger channel 'cam_trigger'" in ir_clock_line({"method": "trigger", "channel": "cam_trigger"})
     assert ir_clock_line({"method": "declared", "offset_s": 0.1}) == "IR clock: declared in the mapping (offset +0.100 s)"

@@ -8,6 +8,7 @@ import tomllib
 from pathlib import Path
 
 import numpy as np
+import polars as pl
 import pytest
 import tifffile
 
@@ -102,6 +103,9 @@ def long_cut(tmp_path_factory):
 
 
 def test_onset_alignment_recovers_an_injected_offset_within_10_ms(long_cut, tmp_path):
+    exposed = pl.read_parquet(long_cut / "truth_ir.parquet")["exposure_t_ns"].to_numpy()
+    stamped_late_s = float(np.median(open_session(long_cut).ir["t_ns"].to_numpy() - exposed)) / 1e9
+    assert abs(stamped_late_s - 0.020) < 1e-6
     for off in (0.05, -0.35, 0.8):  # a non-zero offset: the export then declares a clock of its own
         p = export_session(long_cut, tmp_path / f"x{off}", ExportOptions(ir_offset_s=off))
         if off > 0.5:  # through the command line, which says the offset was estimated
@@ -116,11 +120,25 @@ def test_onset_alignment_recovers_an_injected_offset_within_10_ms(long_cut, tmp_
         else:
             path = run_import(ImportConfig(mapping=p, out=tmp_path / "s", overwrite=True)).path
         a = open_session(path).manifest.provenance["alignment"]["thermal"]
-        assert a["method"].startswith("onset") and 0 < a["statistical_uncertainty_s"] < 0.02
+        assert a["method"].startswith("onset") and a["source"] == "tool tip"
+        assert 0 < a["statistical_uncertainty_s"] < 0.02
         assert 0.02 <= a["uncertainty_s"] < 0.03  # with half the 25 Hz frame period in quadrature
-        assert abs(-a["offset_s"] - off) < 0.010, (off, a)  # absolute: the clocks' true offset is -off
+        # the frames' content on the force's clock: within 10 ms of when each frame was exposed
         ir = open_session(path).ir["t_ns"].to_numpy()
-        assert np.abs(ir - open_session(long_cut).ir["t_ns"].to_numpy()).max() < 10_000_000
+        assert np.abs(ir - exposed).max() < 10_000_000, (off, a)
+        # the clocks' true offset is -off; the estimate also carries the 20 ms of latency the twin's rig
+        # leaves undeclared, which no estimate from the frames' content can tell from a clock offset
+        assert abs(-a["offset_s"] - off - stamped_late_s) < 0.010, (off, a)
+
+
+def test_without_a_robot_pose_or_calibration_the_hot_spot_alone_aligns(long_cut, tmp_path):
+    p = export_session(long_cut, tmp_path / "x", ExportOptions(ir_offset_s=0.3))
+    text = p.read_text()
+    a, b = text.index("[thermal.calibration]"), text.index("[robot]")
+    p.write_text(text[:a] + '[thermal.calibration]\nkind = "none"\n\n' + text[b:])
+    a = run_import(ImportConfig(mapping=p, out=tmp_path / "s")).manifest.provenance["alignment"]["thermal"]
+    assert a["source"] == "hot spot" and "hot_spot_offset_s" not in a
+    assert a["method"] == "onset of cutting (force rise vs IR hot spot, refined by a fit after the cut settles)"
 
 
 def _copy(exported, tmp_path):
@@ -222,3 +240,21 @@ def test_robot_and_spindle_topics_of_one_bag_are_read_in_one_pass(exported, monk
     monkeypatch.setattr(rosbag, "read_topics", real)
     with pytest.raises(DataError, match=r"no topic '/speed' .*fix \[spindle\.topics\] n_cmd in the mapping"):
         rosbag.read_state_topics({"robot": m.robot, "spindle": bad})
+
+
+def test_the_tool_tip_search_recovers_from_a_hot_spot_answer_far_off(long_cut, tmp_path, monkeypatch):
+    """The tool tip's candidates span the whole search window: a hot-spot fit 0.6 s off (as on some ribs,
+    docs/import.md) does not pull the answer with it."""
+    import dataclasses
+
+    import acq.importer.sources as sources
+
+    real = sources.estimate_offset
+    monkeypatch.setattr(sources, "estimate_offset", lambda *a, **k: dataclasses.replace(
+        real(*a, **k), offset_ns=real(*a, **k).offset_ns + 600_000_000))
+    p = export_session(long_cut, tmp_path / "x", ExportOptions(ir_offset_s=-0.2))
+    path = run_import(ImportConfig(mapping=p, out=tmp_path / "s")).path
+    a = open_session(path).manifest.provenance["alignment"]["thermal"]
+    exposed = pl.read_parquet(long_cut / "truth_ir.parquet")["exposure_t_ns"].to_numpy()
+    assert a["source"] == "tool tip" and abs(a["hot_spot_offset_s"] - a["offset_s"]) > 0.5
+    assert np.abs(open_session(path).ir["t_ns"].to_numpy() - exposed).max() < 10_000_000

@@ -1,0 +1,146 @@
+"""The IR clock's offset from the freshly cut surface at the robot's tool tip, where robot and camera are known.
+
+The onset estimate (``acq.importer.align``) reads the hottest pixels of the whole frame. That point is
+not always the fresh surface: after a drop in heating the trail behind the tool is hotter, a splash of
+saline covers the spot, and at first the shank hides it. Where the recording has the robot's tool pose
+and a pinhole calibration, this refinement reads what the labeller reads instead
+(:func:`labeling.fresh_surface_rise`): the hottest pixels of a 3.5 mm region of the cut surface at the
+tip, with the labeller's flags for splashes, jumps, frames before the fresh surface shows and frames
+after the cut. Which pixels those are depends on the offset itself, so:
+
+1. Candidates every ``CANDIDATE_STEP_S`` over the onset estimate's search window (and its own answer):
+   for each, the region's rise is read with the frames placed there, and the offset within half a step
+   either side that best fits the rise's frame-to-frame changes (the lag model of the force envelope,
+   as the onset estimate fits them) is found. The candidate whose fit explains the largest share of
+   those changes wins; a candidate that leaves fewer than ``MIN_SHARE`` of the most usable frames is
+   not compared (reading the region where the tool is not leaves few frames and little to explain).
+2. Two finer passes, the region read again at each new answer, on a 1 ms grid.
+
+The envelope's blocks are timed at their middle here (the onset estimate times them at their last
+sample, 2.5 ms later at 51.2 kS/s).
+
+Measured on the twin (``bench/align.py``, docs/import.md): it removes the onset estimate's gross
+failures (hundreds of ms on some ribs), and at slow feeds (1.5-2 mm/s) the frame-to-frame changes are
+mostly noise, so the estimate is weakest there.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.signal import lfilter
+
+from labeling import CameraModel, LabelConfig, fresh_surface_rise
+from labeling.labels import FLAG_OK, saline_temp_c
+
+from .align import HOP, LAGS_S, SEARCH_S, _profile, _search
+
+CANDIDATE_STEP_S = 0.25
+MIN_SHARE = 0.6
+MIN_PAIRS = 20
+#: most frames held for the search (30 s at 25 Hz), from 4 s before the cut's onset
+FRAME_CAP = 750
+
+
+@dataclass(frozen=True)
+class ToolView:
+    """What the refinement needs besides the frames: the camera and the robot, on the DAQ clock."""
+
+    camera: CameraModel
+    calibration: dict
+    robot_t_ns: np.ndarray  # (r,)
+    tip_m: np.ndarray  # (r, 3)
+    quat_xyzw: np.ndarray  # (r, 4)
+    action_t_ns: np.ndarray  # (k,) times the actions took effect
+    v_f_mm_s: np.ndarray  # (k,)
+    a_p_mm: np.ndarray  # (k,)
+    saline_c: float | None = None
+
+    @classmethod
+    def of(cls, calibration: dict, width: int, height: int, robot, actions: list[tuple[int, dict]],
+           rig: dict) -> "ToolView | None":
+        """The view of a recording, or None where it has no pinhole calibration, robot pose or actions."""
+        if calibration.get("kind", "pinhole") != "pinhole" or "world_to_camera" not in calibration:
+            return None
+        if robot is None or len(robot.t_ns) < 2 or not actions:
+            return None
+        acts = [(t, d) for t, d in actions if d.get("v_f") is not None and d.get("a_p") is not None]
+        if not acts:
+            return None
+        return cls(CameraModel.from_calibration(calibration, width, height), calibration,
+                   np.asarray(robot.t_ns), np.asarray(robot.tcp_pos, float), np.asarray(robot.tcp_quat, float),
+                   np.array([t for t, _ in acts], np.int64), np.array([d["v_f"] for _, d in acts], float),
+                   np.array([d["a_p"] for _, d in acts], float), saline_temp_c(rig or {}))
+
+    def at(self, t_ns: np.ndarray, values: np.ndarray) -> np.ndarray:
+        i = np.clip(np.searchsorted(self.action_t_ns, t_ns, side="right") - 1, 0, len(values) - 1)
+        return values[i]
+
+
+@dataclass(frozen=True)
+class ToolFit:
+    offset_s: float  # IR time on the DAQ clock = IR time on its own clock + offset
+    statistical_s: float  # the profile's half width (delta chi^2 = 1, AR(1)-corrected) [s]
+    frames_used: int
+    explained: float  # share of the frame-to-frame changes the fit explains (R^2)
+
+
+def _rise(t_f, frames, view: ToolView, env_t, env, cfg):
+    rise, flag, _ = fresh_surface_rise(t_f, frames, view.camera, view.calibration, view.saline_c, view.robot_t_ns,
+                                       view.tip_m, view.quat_xyzw, view.at(t_f, view.a_p_mm),
+                                       view.at(t_f, view.v_f_mm_s), env_t, env, cfg)
+    return rise, flag == FLAG_OK
+
+
+def _changes(rise, ok):
+    """The rise's frame-to-frame changes [K] and which of them join two usable frames."""
+    return np.diff(np.where(ok, rise, 0.0)), ok[1:] & ok[:-1]
+
+
+def refine_offset(env_t: np.ndarray, env: np.ndarray, fs_hz: float, t_own: np.ndarray, read_frame, view: ToolView,
+                  onset_offset_s: float, first_offset_s: float, force_onset_ns: int,
+                  search_s: tuple[float, float] = SEARCH_S, config: LabelConfig = LabelConfig()) -> ToolFit | None:
+    """The offset [s] of the frames (own-clock times ``t_own``, ``read_frame(i)``) against the envelope
+    (``env_t`` block ends, ``env`` F_rms [N], at ``fs_hz`` samples per second), searched around
+    ``onset_offset_s`` (the onsets' difference) over ``search_s`` and at ``first_offset_s`` (the onset
+    estimate's answer); None when no candidate leaves ``MIN_PAIRS`` usable frame pairs."""
+    t_mid = env_t - int(round((HOP - 1) / 2 / fs_hz * 1e9))
+    dt = float(np.median(np.diff(env_t))) / 1e9
+    basis = [lfilter([1 - np.exp(-dt / tau)], [1, -np.exp(-dt / tau)], env) for tau in LAGS_S]
+    start = force_onset_ns - int((4.0 + search_s[1]) * 1e9)
+    i0 = int(np.searchsorted(t_own + int(first_offset_s * 1e9), start))
+    i1 = min(len(t_own), i0 + FRAME_CAP)
+    frames = [read_frame(i) for i in range(i0, i1)]
+    t_own = t_own[i0:i1]
+    half = CANDIDATE_STEP_S / 2 + 0.02
+    local = np.arange(-half, half + 1e-9, 0.01)
+    cands = list(onset_offset_s + np.arange(search_s[0], search_s[1] + 1e-9, CANDIDATE_STEP_S)) + [first_offset_s]
+    rows = []
+    for c in cands:
+        t_f = t_own + int(round(c * 1e9))
+        dy, pair = _changes(*_rise(t_f, frames, view, t_mid, env, config))
+        if pair.sum() < MIN_PAIRS:
+            continue
+        prof = _profile(local, t_f, dy, pair, t_mid, basis)
+        j = int(np.argmin(prof))
+        rows.append((float(prof[j]) / _spread(dy[pair]), c + float(local[j]), int(pair.sum())))
+    if not rows:
+        return None
+    most = max(r[2] for r in rows)
+    best = min((r for r in rows if r[2] >= MIN_SHARE * most), key=lambda r: r[0])
+    offset, unc, explained, used = best[1], 0.0, 1.0 - best[0], best[2]
+    for _ in range(2):
+        t_f = t_own + int(round(offset * 1e9))
+        dy, pair = _changes(*_rise(t_f, frames, view, t_mid, env, config))
+        if pair.sum() < MIN_PAIRS:
+            break
+        g, unc = _search(np.arange(-0.03, 0.03 + 1e-9, 0.005), 1e-3, t_f, dy, t_mid, basis, pair)
+        offset += g
+        res = float(_profile(np.array([g]), t_f, dy, pair, t_mid, basis)[0])
+        explained, used = 1.0 - res / _spread(dy[pair]), int(pair.sum())
+    return ToolFit(offset, unc, used, explained)
+
+
+def _spread(dy: np.ndarray) -> float:
+    return float(np.sum((dy - dy.mean()) ** 2)) + 1e-18
