@@ -50,16 +50,46 @@ def rib_cuts(tmp_path_factory):
     return out
 
 
+@pytest.hookimpl(tryfirst=True)
+def pytest_collection_modifyitems(config, items):
+    """Every test that asks for ``idle_machine`` is marked ``realtime``, before ``-m`` selects: the README's
+    test command runs them alone after the others (``-m "not realtime"`` on two workers, then ``-m
+    realtime`` on one), so CI runs them on a machine the rest of the suite no longer keeps busy."""
+    for item in items:
+        if "idle_machine" in getattr(item, "fixturenames", ()):
+            item.add_marker(pytest.mark.realtime)
+
+
+def busy_share(interval_s: float = 0.5) -> float:
+    """Share of the machine's CPU time spent busy over the next ``interval_s`` (Linux ``/proc/stat``; the
+    1-minute load average elsewhere, per core). The load average lags a minute: right after the parallel
+    tests it still reads them."""
+    import time
+
+    def sample():
+        with open("/proc/stat") as f:
+            v = [int(x) for x in f.readline().split()[1:]]
+        idle = v[3] + (v[4] if len(v) > 4 else 0)  # idle + iowait
+        return sum(v), idle
+
+    try:
+        t0, i0 = sample()
+        time.sleep(interval_s)
+        t1, i1 = sample()
+    except OSError:
+        return os.getloadavg()[0] / (os.cpu_count() or 1)
+    return 1.0 - (i1 - i0) / max(1, t1 - t0)
+
+
 @pytest.fixture
 def idle_machine():
     """Skip a wall-clock real-time test (a served twin or a continuous acquisition that must keep pace
     with real time) on a machine whose cores are busy: there it measures the machine, not the code.
     The reason names the load."""
-    import os
-
-    load, cores = os.getloadavg()[0], os.cpu_count() or 1
-    if load / cores > 0.6:
-        pytest.skip(f"wall-clock real-time test on a busy machine: 1-minute load {load:.1f} on {cores} cores")
+    busy = busy_share()
+    if busy > 0.6:
+        pytest.skip(f"wall-clock real-time test on a busy machine: {busy:.0%} of its CPU time busy "
+                    f"over half a second")
 
 
 @pytest.fixture(scope="session")

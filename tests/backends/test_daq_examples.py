@@ -33,7 +33,15 @@ def _run(srv, name, *, stop_after_s=None, stdin=None, timeout_s=30.0, cwd=HERE):
             time.sleep(0.05)
         time.sleep(stop_after_s)
         if stdin is None:
-            proc.send_signal(signal.SIGINT)
+            # Ctrl+C, and again if the example is still reading 5 s later, as a person would press it: one
+            # was lost once (the example went on reading for 30 s, in a run of the realtime tests alone)
+            for _ in range(3):
+                proc.send_signal(signal.SIGINT)
+                try:
+                    proc.wait(5.0)
+                    break
+                except subprocess.TimeoutExpired:
+                    continue
     try:
         out, err = proc.communicate(stdin, timeout=timeout_s)
     finally:
