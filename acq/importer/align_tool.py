@@ -39,7 +39,8 @@ from .align import HOP, LAGS_S, SEARCH_S, _profile, _search
 CANDIDATE_STEP_S = 0.25
 MIN_SHARE = 0.6
 MIN_PAIRS = 20
-#: most frames held for the search (30 s at 25 Hz), from 4 s before the cut's onset
+#: most frames held for the search (30 s at 25 Hz, 74 MB at 256 x 192), from 4 s before the cut's onset as
+#: the latest candidate would place them (a baseline before the cut for every candidate)
 FRAME_CAP = 750
 
 
