@@ -241,23 +241,25 @@ def estimate_offset(env_t: np.ndarray, env: np.ndarray, ir_t_own: np.ndarray, ho
     coarse_grid = np.arange(search_s[0], search_s[1] + coarse_step_s / 2, coarse_step_s)
     best, unc = _search(coarse_grid, step_s, t_use + coarse, dy, env_t, basis)
     lo, hi = physical_window(env_t, _above(env, force_floor_n, n_pre)[0], ir_t_own + coarse, hot, i_f, i_h, fps)
-    window = (lo + coarse / 1e9, hi + coarse / 1e9)
-    return judged(coarse + int(round(best * 1e9)), unc, fps, window, search_s, coarse,
-                  Alignment(0, 0.0, int(env_t[i_f]), int(ir_t_own[i_h]), int(use.sum())))
+    c = coarse / 1e9
+    return judged(Alignment(0, 0.0, int(env_t[i_f]), int(ir_t_own[i_h]), int(use.sum())),
+                  coarse + int(round(best * 1e9)), unc, fps, window=(lo + c, hi + c),
+                  search=(c + search_s[0], c + search_s[1]))
 
 
-def judged(offset_ns: int, statistical_s: float, fps: float, window: tuple[float, float], search_s, coarse_ns: int,
-           base: Alignment, **fields) -> Alignment:
-    """``base`` with the offset [ns], its uncertainty (``statistical_s`` and half a frame period in quadrature)
-    and the physical window's verdict (module doc, step 4); ``window`` and ``search_s`` [s], the window on
-    the DAQ clock, the search relative to the onset difference ``coarse_ns``."""
+def judged(base: Alignment, offset_ns: int, statistical_s: float, fps: float,
+           window: tuple[float, float] | None = None, search: tuple[float, float] | None = None,
+           **fields) -> Alignment:
+    """``base`` with the offset [ns] and its uncertainty (``statistical_s`` and half a frame period in
+    quadrature), judged by the physical ``window`` (module doc, step 4; None: not judged) within the
+    offsets ``search`` searched, both [s] on the DAQ clock."""
     best = offset_ns / 1e9
+    window = window or (float("-inf"), float("inf"))
     consistent = window[0] <= best <= window[1]
     total = float(np.hypot(statistical_s, 0.5 / fps))  # the frames' resolution (module doc)
     unwidened = None
     if not consistent:  # the whole window (within the search) inside one uncertainty of the estimate
-        c = coarse_ns / 1e9
-        far = max(abs(best - max(window[0], c + search_s[0])), abs(min(window[1], c + search_s[1]) - best))
+        far = max(abs(best - max(window[0], search[0])), abs(min(window[1], search[1]) - best))
         unwidened, total = total, max(total, far)
     return replace(base, offset_ns=int(offset_ns), uncertainty_s=total, statistical_s=float(statistical_s),
                    consistent=consistent, window_s=window, unwidened_s=unwidened, **fields)

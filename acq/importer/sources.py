@@ -13,7 +13,7 @@ from schemas.rig import FORCE_CHANNELS, IR_KELVIN_SCALE
 
 from ..devices.base import RobotBlock, SpindleBlock
 from .actions import action_events
-from .align import SEARCH_S, estimate_offset, force_envelope, hot_spot, judged
+from .align import estimate_offset, force_envelope, hot_spot, judged
 from .align_tool import ToolView, refine_offset
 from .daq import DaqSource
 from .mapping import Mapping, ThermalMap
@@ -117,11 +117,8 @@ def estimate_alignment(daq: DaqSource, frames: FrameSource, t_own: np.ndarray, v
         est.offset_ns / 1e9, est.force_onset_ns)
     if fit is None:
         return est
-    fps = 1e9 / float(np.median(np.diff(t_own)))
-    onset_ns = est.force_onset_ns - est.ir_onset_ns
     # not judged by the hot spot's physical window: its onset and peak are the whole frame's, which at a
     # cut's start reads warm pixels before the force passes its threshold (a right answer broke it)
-    open_window = (float("-inf"), float("inf"))
-    return judged(int(round(fit.offset_s * 1e9)), fit.statistical_s, fps, open_window, SEARCH_S, onset_ns, est,
+    return judged(est, int(round(fit.offset_s * 1e9)), fit.statistical_s, 1e9 / float(np.median(np.diff(t_own))),
                   frames_used=fit.frames_used, source="tool tip", hot_spot_offset_s=est.offset_ns / 1e9,
                   explained=round(fit.explained, 4))
