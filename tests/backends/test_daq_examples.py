@@ -17,14 +17,6 @@ from acq.devices.twins.daq_server import SineSource, TwinDaqServer
 HERE = Path(__file__).parent / "ni_examples"
 
 
-def _default_ctrl_c():
-    """In the example's process before it starts: SIGINT at its default and unblocked, as in a terminal, so
-    that Python turns it into KeyboardInterrupt. An ignored or blocked SIGINT is inherited from the process
-    that starts it, and twice in runs of the realtime tests an example read on through every Ctrl+C."""
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
-    signal.pthread_sigmask(signal.SIG_UNBLOCK, [signal.SIGINT])
-
-
 def _signals(pid: int) -> str:
     try:
         with open(f"/proc/{pid}/status") as f:
@@ -39,8 +31,7 @@ def _run(srv, name, *, stop_after_s=None, stdin=None, timeout_s=30.0, cwd=HERE):
     env = dict(os.environ, RL_MACRO_TWIN_DAQ=srv.address, PYTHONPATH=str(HERE), MPLBACKEND="Agg",
                GRPC_VERBOSITY="NONE")
     proc = subprocess.Popen([sys.executable, str(HERE / f"{name}.py")], cwd=cwd, env=env, text=True,
-                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            preexec_fn=_default_ctrl_c)
+                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     if stop_after_s is not None:
         # the example's clock starts when its task does (a loaded machine may take seconds to import it)
         deadline = time.monotonic() + timeout_s
