@@ -25,13 +25,23 @@ def _signals(pid: int) -> str:
         return "(gone)"
 
 
+#: starts an example with Ctrl+C raising KeyboardInterrupt, as in a terminal, whatever this process was given:
+#: a process started with SIGINT ignored (a CI job launched in the background by a non-interactive shell, or a
+#: library's C ``system()`` waiting in another thread) passes that on through exec, and an example started
+#: so read on through every Ctrl+C (seen in CI; reproduced by ignoring SIGINT here). Done in the example's
+#: own interpreter, not through ``preexec_fn`` (forking through one aborted an example: grpc's fork handlers).
+_AS_FROM_A_TERMINAL = ("import runpy, signal, sys; signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT}); "
+                       "signal.signal(signal.SIGINT, signal.default_int_handler); sys.argv = sys.argv[1:]; "
+                       "runpy.run_path(sys.argv[0], run_name='__main__')")
+
+
 def _run(srv, name, *, stop_after_s=None, stdin=None, timeout_s=30.0, cwd=HERE):
     """Run example ``name`` in ``cwd``; an example that runs until stopped gets SIGINT or ``stdin`` after
     ``stop_after_s``."""
     env = dict(os.environ, RL_MACRO_TWIN_DAQ=srv.address, PYTHONPATH=str(HERE), MPLBACKEND="Agg",
                GRPC_VERBOSITY="NONE")
-    proc = subprocess.Popen([sys.executable, str(HERE / f"{name}.py")], cwd=cwd, env=env, text=True,
-                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc = subprocess.Popen([sys.executable, "-c", _AS_FROM_A_TERMINAL, str(HERE / f"{name}.py")], cwd=cwd,
+                            env=env, text=True, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     if stop_after_s is not None:
         # the example's clock starts when its task does (a loaded machine may take seconds to import it)
         deadline = time.monotonic() + timeout_s
@@ -108,7 +118,12 @@ def test_ai_raw(sine_server):
 
 
 def test_cont_voltage_acq_int_clk(sine_server, idle_machine):
-    rc, out, err = _run(sine_server, "cont_voltage_acq_int_clk", stop_after_s=2.5)
+    # started from a process that ignores SIGINT, as CI's once did: the example still stops at Ctrl+C
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        rc, out, err = _run(sine_server, "cont_voltage_acq_int_clk", stop_after_s=2.5)
+    finally:
+        signal.signal(signal.SIGINT, old)
     assert rc == 0, err
     total = int(re.search(r"Acquired (\d+) total samples", out).group(1))
     assert total >= 1000 and total % 1000 == 0
