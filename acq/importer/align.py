@@ -73,6 +73,9 @@ class Alignment:
     source: str = "hot spot"
     hot_spot_offset_s: float | None = None
     explained: float | None = None  # the tool fit's share of the rise's frame-to-frame changes (R^2)
+    #: half the range of the tool fit's candidates that fit about as well as the best (``statistical_s`` is
+    #: at least this) [s]
+    near_s: float | None = None
 
     def to_dict(self) -> dict:
         how = ("refined by a fit after the cut settles" if self.source == "hot spot" else
@@ -85,6 +88,7 @@ class Alignment:
                "window_s": [v if np.isfinite(v) else None for v in self.window_s]}
         if self.source != "hot spot":
             out["hot_spot_offset_s"], out["explained"] = self.hot_spot_offset_s, self.explained
+            out["near_candidates_s"] = self.near_s
         if not self.consistent:
             out["unwidened_uncertainty_s"] = self.unwidened_s
             out["note"] = ("the best fit put the hot spot before the force or its peak after the cut; its "

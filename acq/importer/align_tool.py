@@ -8,20 +8,26 @@ and a pinhole calibration, this refinement reads what the labeller reads instead
 tip, with the labeller's flags for splashes, jumps, frames before the fresh surface shows and frames
 after the cut. Which pixels those are depends on the offset itself, so:
 
-1. Candidates every ``CANDIDATE_STEP_S`` over the onset estimate's search window (and its own answer):
-   for each, the region's rise is read with the frames placed there, and the offset within half a step
-   either side that best fits the rise's frame-to-frame changes (the lag model of the force envelope,
-   as the onset estimate fits them) is found. The candidate whose fit explains the largest share of
-   those changes wins; a candidate that leaves fewer than ``MIN_SHARE`` of the most usable frames is
-   not compared (reading the region where the tool is not leaves few frames and little to explain).
-2. Two finer passes, the region read again at each new answer, on a 1 ms grid.
+1. Candidates every ``CANDIDATE_STEP_S`` over the search window, which starts ``EARLIEST_S`` before the
+   onsets' difference (heat is not seen before the burr touches the bone), and the onset estimate's own
+   answer where that is inside: for each, the region's rise is read with the frames placed there, and the
+   offset within half a step either side that best fits the rise's frame-to-frame changes (the lag model
+   of the force envelope, as the onset estimate fits them) is found. The candidate whose fit explains the
+   largest share of those changes wins; a candidate that leaves fewer than ``MIN_SHARE`` of the most
+   usable frames is not compared (reading the region where the tool is not leaves few frames and little
+   to explain).
+2. Two finer passes on a 1 ms grid, the region read again at each new answer; a pass is kept only where
+   the fit of the region read at its answer explains more (at slow feeds an unchecked pass drifted).
+3. The answer's statistical uncertainty is at least half the range of the candidates whose fit comes
+   within ``NEAR_SHARE`` of the best one's: where the changes are mostly noise, answers far apart fit
+   about as well, and the profile around one of them does not see the others.
 
 The envelope's blocks are timed at their middle here (the onset estimate times them at their last
 sample, 2.5 ms later at 51.2 kS/s).
 
 Measured on the twin (``bench/align.py``, docs/import.md): it removes the onset estimate's gross
 failures (hundreds of ms on some ribs), and at slow feeds (1.5-2 mm/s) the frame-to-frame changes are
-mostly noise, so the estimate is weakest there.
+mostly noise, so the estimate is weakest there (tens to hundreds of ms on a 12 s cut), and step 3 says so.
 """
 
 from __future__ import annotations
@@ -39,6 +45,16 @@ from .align import HOP, LAGS_S, SEARCH_S, _profile, _search
 CANDIDATE_STEP_S = 0.25
 MIN_SHARE = 0.6
 MIN_PAIRS = 20
+#: the earliest answer [s], relative to the onsets' difference: heat is not seen before the burr touches
+#: the bone, so the whole frame's hot spot rises no earlier than the force does; the margin is for a force
+#: that passes its threshold late on a gentle entry. Reading the region a second behind the tool (its
+#: warm trail) fits the lag model well at slow feeds: a 1.5 mm/s development rib chose it, 1 s early.
+#: (On the twin's development ribs the hot spot rose 25 to 885 ms after the force.)
+EARLIEST_S = -0.25
+#: candidates whose fit leaves within this share of the changes of the best one's unexplained are as good
+#: an answer: the reading itself moves the share by about as much (the region and its flags move with
+#: the offset; at slow feeds a few ms moved it by 0.07-0.16)
+NEAR_SHARE = 0.1
 #: most frames held for the search (30 s at 25 Hz, 74 MB at 256 x 192), from 4 s before the cut's onset as
 #: the latest candidate would place them (a baseline before the cut for every candidate)
 FRAME_CAP = 750
@@ -85,6 +101,8 @@ class ToolFit:
     statistical_s: float  # the profile's half width (delta chi^2 = 1, AR(1)-corrected) [s]
     frames_used: int
     explained: float  # share of the frame-to-frame changes the fit explains (R^2)
+    #: half the range of the candidates that fit within ``NEAR_SHARE`` of the best one, and the answer [s]
+    near_s: float = 0.0
 
 
 def _rise(t_f, frames, view: ToolView, env_t, env, cfg):
@@ -101,11 +119,13 @@ def _changes(rise, ok):
 
 def refine_offset(env_t: np.ndarray, env: np.ndarray, fs_hz: float, t_own: np.ndarray, read_frame, view: ToolView,
                   onset_offset_s: float, first_offset_s: float, force_onset_ns: int,
-                  search_s: tuple[float, float] = SEARCH_S, config: LabelConfig = LabelConfig()) -> ToolFit | None:
+                  search_s: tuple[float, float] = (EARLIEST_S, SEARCH_S[1]),
+                  config: LabelConfig = LabelConfig()) -> ToolFit | None:
     """The offset [s] of the frames (own-clock times ``t_own``, ``read_frame(i)``) against the envelope
-    (``env_t`` block ends, ``env`` F_rms [N], at ``fs_hz`` samples per second), searched around
-    ``onset_offset_s`` (the onsets' difference) over ``search_s`` and at ``first_offset_s`` (the onset
-    estimate's answer); None when no candidate leaves ``MIN_PAIRS`` usable frame pairs."""
+    (``env_t`` block ends, ``env`` F_rms [N], at ``fs_hz`` samples per second), searched over
+    ``onset_offset_s`` (the onsets' difference) + ``search_s`` and at ``first_offset_s`` (the onset
+    estimate's answer) where that is inside; None when no candidate leaves ``MIN_PAIRS`` usable frame
+    pairs."""
     t_mid = env_t - int(round((HOP - 1) / 2 / fs_hz * 1e9))
     dt = float(np.median(np.diff(env_t))) / 1e9
     basis = [lfilter([1 - np.exp(-dt / tau)], [1, -np.exp(-dt / tau)], env) for tau in LAGS_S]
@@ -114,33 +134,50 @@ def refine_offset(env_t: np.ndarray, env: np.ndarray, fs_hz: float, t_own: np.nd
     i1 = min(len(t_own), i0 + FRAME_CAP)
     frames = [read_frame(i) for i in range(i0, i1)]
     t_own = t_own[i0:i1]
+    earliest = onset_offset_s + search_s[0]
+
+    def read(offset_s):
+        t_f = t_own + int(round(offset_s * 1e9))
+        return (t_f, *_changes(*_rise(t_f, frames, view, t_mid, env, config)))
+
     half = CANDIDATE_STEP_S / 2 + 0.02
     local = np.arange(-half, half + 1e-9, 0.01)
-    cands = list(onset_offset_s + np.arange(search_s[0], search_s[1] + 1e-9, CANDIDATE_STEP_S)) + [first_offset_s]
-    rows = []
+    cands = list(onset_offset_s + np.arange(search_s[0], search_s[1] + 1e-9, CANDIDATE_STEP_S))
+    cands += [first_offset_s] if first_offset_s >= earliest else []
+    rows = []  # (unexplained share, offset [s], usable pairs)
     for c in cands:
-        t_f = t_own + int(round(c * 1e9))
-        dy, pair = _changes(*_rise(t_f, frames, view, t_mid, env, config))
+        t_f, dy, pair = read(c)
         if pair.sum() < MIN_PAIRS:
             continue
-        prof = _profile(local, t_f, dy, pair, t_mid, basis)
+        grid = local[c + local >= earliest]
+        prof = _profile(grid, t_f, dy, pair, t_mid, basis)
         j = int(np.argmin(prof))
-        rows.append((float(prof[j]) / _spread(dy[pair]), c + float(local[j]), int(pair.sum())))
+        rows.append((float(prof[j]) / _spread(dy[pair]), c + float(grid[j]), int(pair.sum())))
     if not rows:
         return None
     most = max(r[2] for r in rows)
-    best = min((r for r in rows if r[2] >= MIN_SHARE * most), key=lambda r: r[0])
-    offset, unc, explained, used = best[1], 0.0, 1.0 - best[0], best[2]
-    for _ in range(2):
-        t_f = t_own + int(round(offset * 1e9))
-        dy, pair = _changes(*_rise(t_f, frames, view, t_mid, env, config))
+    rows = [r for r in rows if r[2] >= MIN_SHARE * most]
+    best = min(rows, key=lambda r: r[0])
+    offset = best[1]
+    t_f, dy, pair = read(offset)
+    share, used, unc = _unexplained(t_f, dy, pair, t_mid, basis), int(pair.sum()), 0.0
+    for _ in range(2):  # a pass is kept only where the region read at its answer is explained better
         if pair.sum() < MIN_PAIRS:
             break
         g, unc = _search(np.arange(-0.03, 0.03 + 1e-9, 0.005), 1e-3, t_f, dy, t_mid, basis, pair)
-        offset += g
-        res = float(_profile(np.array([g]), t_f, dy, pair, t_mid, basis)[0])
-        explained, used = 1.0 - res / _spread(dy[pair]), int(pair.sum())
-    return ToolFit(offset, unc, used, explained)
+        new = max(offset + g, earliest)
+        t_n, dy_n, pair_n = read(new)
+        share_n = _unexplained(t_n, dy_n, pair_n, t_mid, basis) if pair_n.sum() >= MIN_PAIRS else np.inf
+        if share_n > share:
+            break
+        offset, share, used, t_f, dy, pair = new, share_n, int(pair_n.sum()), t_n, dy_n, pair_n
+    near = [r[1] for r in rows if r[0] <= best[0] + NEAR_SHARE] + [offset]
+    return ToolFit(offset, unc, used, 1.0 - share, (max(near) - min(near)) / 2)
+
+
+def _unexplained(t_f, dy, pair, t_mid, basis) -> float:
+    """The share of the changes ``dy`` (on ``pair``) the fit at the frames' own times leaves unexplained."""
+    return float(_profile(np.zeros(1), t_f, dy, pair, t_mid, basis)[0]) / _spread(dy[pair])
 
 
 def _spread(dy: np.ndarray) -> float:

@@ -258,3 +258,37 @@ def test_the_tool_tip_search_recovers_from_a_hot_spot_answer_far_off(long_cut, t
     exposed = pl.read_parquet(long_cut / "truth_ir.parquet")["exposure_t_ns"].to_numpy()
     assert a["source"] == "tool tip" and abs(a["hot_spot_offset_s"] - a["offset_s"]) > 0.5
     assert np.abs(open_session(path).ir["t_ns"].to_numpy() - exposed).max() < 10_000_000
+
+
+def test_the_tool_tip_answer_is_never_before_the_force_by_more_than_the_margin(long_cut, tmp_path, monkeypatch):
+    """Heat is not seen before the burr touches the bone: with the hot spot's onset pushed 0.8 s later on
+    its own clock (so the true offset lies 0.8 s before the onsets' difference), the answer stops at the
+    earliest one allowed instead of reading the warm trail behind the tool."""
+    import acq.importer.sources as sources
+    from acq.importer.align_tool import EARLIEST_S
+
+    real = sources.estimate_offset
+    monkeypatch.setattr(sources, "estimate_offset", lambda *a, **k: dataclasses.replace(
+        real(*a, **k), ir_onset_ns=real(*a, **k).ir_onset_ns - 800_000_000))
+    p = export_session(long_cut, tmp_path / "x", ExportOptions(ir_offset_s=0.3))
+    a = open_session(run_import(ImportConfig(mapping=p, out=tmp_path / "s")).path).manifest.provenance[
+        "alignment"]["thermal"]
+    onsets_s = (a["force_onset_ns"] - a["ir_onset_own_clock_ns"]) / 1e9
+    assert a["source"] == "tool tip" and a["offset_s"] >= onsets_s + EARLIEST_S - 1e-9
+
+
+def test_a_weak_fit_at_a_slow_feed_says_how_uncertain_it_is(tmp_path):
+    """At 2 mm/s over 12 s the frames' changes are mostly noise and candidates far apart fit about as well
+    (a development rib where the answer is 0.37 s off): the uncertainty spans them and covers the error."""
+    from acq.recorder import RecordConfig, record
+
+    rec = record(RecordConfig(out=tmp_path / "rec", specimen="rib-14", v_f=2.0, duration_s=12.0, seed=113,
+                              session_id="slow")).path
+    p = export_session(rec, tmp_path / "x", ExportOptions(ir_offset_s=-0.839))
+    path = run_import(ImportConfig(mapping=p, out=tmp_path / "s")).path
+    a = open_session(path).manifest.provenance["alignment"]["thermal"]
+    exposed = pl.read_parquet(rec / "truth_ir.parquet")["exposure_t_ns"].to_numpy()
+    err_s = float(np.median(open_session(path).ir["t_ns"].to_numpy() - exposed)) / 1e9
+    assert a["source"] == "tool tip" and a["explained"] < 0.5
+    assert a["near_candidates_s"] > 0.1 and a["statistical_uncertainty_s"] >= a["near_candidates_s"]
+    assert abs(err_s) <= 2 * a["uncertainty_s"]
