@@ -12,10 +12,11 @@ after the cut. Which pixels those are depends on the offset itself, so:
    onsets' difference (heat is not seen before the burr touches the bone), and the onset estimate's own
    answer where that is inside: for each, the region's rise is read with the frames placed there, and the
    offset within half a step either side that best fits the rise's frame-to-frame changes (the lag model
-   of the force envelope, as the onset estimate fits them) is found. The candidate whose fit explains the
-   largest share of those changes wins; a candidate that leaves fewer than ``MIN_SHARE`` of the most
-   usable frames is not compared (reading the region where the tool is not leaves few frames and little
-   to explain).
+   of the force envelope, as the onset estimate fits them) is found. The region is read again at each
+   offset found, and the one whose own reading the fit there explains best wins (scored on the reading
+   at the candidate instead, a slow development rib chose an answer 0.7 s off whose own reading the fit
+   explained 3 % of); a candidate that leaves fewer than ``MIN_SHARE`` of the most usable frames is not
+   compared (reading the region where the tool is not leaves few frames and little to explain).
 2. Two finer passes on a 1 ms grid, the region read again at each new answer; a pass is kept only where
    the fit of the region read at its answer explains more (at slow feeds an unchecked pass drifted).
 3. The answer's statistical uncertainty is at least half the range of the candidates whose fit comes
@@ -144,23 +145,25 @@ def refine_offset(env_t: np.ndarray, env: np.ndarray, fs_hz: float, t_own: np.nd
     local = np.arange(-half, half + 1e-9, 0.01)
     cands = list(onset_offset_s + np.arange(search_s[0], search_s[1] + 1e-9, CANDIDATE_STEP_S))
     cands += [first_offset_s] if first_offset_s >= earliest else []
-    rows = []  # (unexplained share, offset [s], usable pairs)
+    found = []  # each candidate's best offset within half a step, for the region read at the candidate
     for c in cands:
         t_f, dy, pair = read(c)
         if pair.sum() < MIN_PAIRS:
             continue
         grid = local[c + local >= earliest]
-        prof = _profile(grid, t_f, dy, pair, t_mid, basis)
-        j = int(np.argmin(prof))
-        rows.append((float(prof[j]) / _spread(dy[pair]), c + float(grid[j]), int(pair.sum())))
+        found.append(c + float(grid[int(np.argmin(_profile(grid, t_f, dy, pair, t_mid, basis)))]))
+    rows = []  # (unexplained share, offset [s], usable pairs, reading): the region read at the offset found
+    for off in found:
+        t_f, dy, pair = read(off)
+        if pair.sum() >= MIN_PAIRS:
+            rows.append((_unexplained(t_f, dy, pair, t_mid, basis), off, int(pair.sum()), (t_f, dy, pair)))
     if not rows:
         return None
     most = max(r[2] for r in rows)
     rows = [r for r in rows if r[2] >= MIN_SHARE * most]
     best = min(rows, key=lambda r: r[0])
-    offset = best[1]
-    t_f, dy, pair = read(offset)
-    share, used, unc = _unexplained(t_f, dy, pair, t_mid, basis), int(pair.sum()), 0.0
+    share, offset, used, (t_f, dy, pair) = best
+    unc = 0.0
     for _ in range(2):  # a pass is kept only where the region read at its answer is explained better
         if pair.sum() < MIN_PAIRS:
             break

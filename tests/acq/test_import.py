@@ -121,8 +121,9 @@ def test_onset_alignment_recovers_an_injected_offset_within_10_ms(long_cut, tmp_
             path = run_import(ImportConfig(mapping=p, out=tmp_path / "s", overwrite=True)).path
         a = open_session(path).manifest.provenance["alignment"]["thermal"]
         assert a["method"].startswith("onset") and a["source"] == "tool tip"
-        assert 0 < a["statistical_uncertainty_s"] < 0.02
-        assert 0.02 <= a["uncertainty_s"] < 0.03  # with half the 25 Hz frame period in quadrature
+        # a good fit: the profile and the candidates that fit about as well are within a few tens of ms
+        assert 0 < a["statistical_uncertainty_s"] < 0.04 and a["near_candidates_s"] < 0.04
+        assert 0.02 <= a["uncertainty_s"] < 0.045  # with half the 25 Hz frame period in quadrature
         # the frames' content on the force's clock: within 10 ms of when each frame was exposed
         ir = open_session(path).ir["t_ns"].to_numpy()
         assert np.abs(ir - exposed).max() < 10_000_000, (off, a)
@@ -279,7 +280,8 @@ def test_the_tool_tip_answer_is_never_before_the_force_by_more_than_the_margin(l
 
 def test_a_weak_fit_at_a_slow_feed_says_how_uncertain_it_is(tmp_path):
     """At 2 mm/s over 12 s the frames' changes are mostly noise and candidates far apart fit about as well
-    (a development rib where the answer is 0.37 s off): the uncertainty spans them and covers the error."""
+    (on this development rib, answers 0.33 s apart; an earlier version chose one 0.37 s off and said
+    30 ms): the uncertainty spans them and covers the error."""
     from acq.recorder import RecordConfig, record
 
     rec = record(RecordConfig(out=tmp_path / "rec", specimen="rib-14", v_f=2.0, duration_s=12.0, seed=113,
