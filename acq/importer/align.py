@@ -5,9 +5,12 @@ calibration, ``acq.importer.align_tool`` then refines its answer at the tool tip
 region of the fresh surface.
 
 In the spirit of the labeller's latency estimate (``labeling.labels.estimate_latency``): the IR hot spot
-(mean of the hottest pixels of each frame, minus its pre-cut level) is modelled as a linear combination
-of first-order lags (0.3, 1 and 4 s: bone's fast and slow heating) of the force envelope (RMS of the
-force magnitude over 256-sample blocks) at ``t + offset``.
+(mean of the hottest pixels of each frame, minus its pre-cut level) is modelled as a combination with
+non-negative weights of first-order lags (0.3, 1 and 4 s: bone's fast and slow heating) of the force
+envelope (RMS of the force magnitude over 256-sample blocks) at ``t + offset``. The weights are kept
+non-negative because heat is a sum of positive responses to the cutting; free signs let a fast lag minus
+a slow one mimic a shift in time (on 17 development ribs, the tool tip's errors above 2 mm/s leaned
++9 ms with free signs and +5 ms without; with six lags and free signs, +22 ms).
 
 1. A coarse offset lines up the two onsets: the force rises above its noise; the hot spot rises above
    its noise and stays up for most of a second (a warm shank crossing the view is not a cut).
@@ -44,6 +47,7 @@ from dataclasses import dataclass, replace
 from typing import Iterable, Iterator
 
 import numpy as np
+from scipy.optimize import nnls
 from scipy.signal import lfilter
 
 from schemas.errors import DataError
@@ -172,9 +176,11 @@ def _design(t_ns: np.ndarray, env_t: np.ndarray, basis: list[np.ndarray]) -> np.
 
 
 def _fit(t_ns, dy, keep, env_t, basis) -> np.ndarray:
-    """The model's frame-to-frame differences at ``t_ns``, fitted to ``dy`` on ``keep``."""
+    """The model's frame-to-frame differences at ``t_ns``, fitted to ``dy`` on ``keep`` with weights >= 0:
+    heat is a sum of lagged responses to the cutting, none of them negative (with free signs, a difference
+    of a fast and a slow lag mimics a shift in time, and the offset and the lags' shape trade off)."""
     X = _design(t_ns, env_t, basis)
-    coef, *_ = np.linalg.lstsq(X[keep], dy[keep], rcond=None)
+    coef, _ = nnls(X[keep], dy[keep])
     return X @ coef
 
 
