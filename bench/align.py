@@ -34,7 +34,7 @@ from acq.importer import ImportConfig, run_import
 from acq.importer.export_fixture import ExportOptions, export_session
 from acq.recorder import RecordConfig, record
 
-SPECIMENS = "rib-49,rib-50,rib-51,rib-52,rib-53,rib-54,rib-55,rib-56"  # fresh when docs/import.md was measured
+SPECIMENS = "rib-57,rib-58,rib-59,rib-60,rib-61,rib-62,rib-63,rib-64"  # fresh when docs/import.md was measured
 FEEDS = "2.5,3.5,3.0,2.0,4.5,1.5,5.0,3.0"
 
 
