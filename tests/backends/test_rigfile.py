@@ -76,10 +76,12 @@ def test_rig_check_and_a_recording_through_the_twin_daq_server(tmp_path, idle_ma
         rows = check_rig(str(path), burst_s=0.3)
         assert rows[0].family == "daq" and rows[0].backend == "nidaqmx" and "fx " in rows[0].ranges
         rig = RigFromFile(path)
-        res = record(RecordConfig(out=tmp_path / "s", duration_s=0.8, realtime=True, session_id="grpc"), rig=rig)
+        # 2 s: the wall-clock recording's first reads wait for the served task to start, which on a busy
+        # machine took once more than half of a 0.8 s recording (10,240 samples of 40,960)
+        res = record(RecordConfig(out=tmp_path / "s", duration_s=2.0, realtime=True, session_id="grpc"), rig=rig)
     assert res.error is None and res.manifest.status == "complete"
     assert res.manifest.devices["daq"]["backend"] == "nidaqmx"
-    assert res.manifest.counters["samples"]["force"] >= 0.5 * 51200 * 0.8
+    assert res.manifest.counters["samples"]["force"] >= 0.5 * 51200 * 2.0
 
 
 def test_unplugged_daq_mid_recording_keeps_a_valid_incomplete_session(tmp_path):
