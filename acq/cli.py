@@ -289,6 +289,11 @@ def import_cmd(mapping, out, session_id, overwrite, template_kind):
                   "(statistical; where the absolute offset matters, declare a trigger channel, or "
                   "clock = 'shared' with offset_s)",
                   highlight=False)
+        if al.get("weak") and al.get("consistent", True):
+            err.print(f"warning: the IR clock is uncertain by more than one feature hop ({al['uncertainty_s']:.3f} s): "
+                      "the frames' changes say little about the offset (a slow feed, a short cut), so the labels may "
+                      "sit a window off the features; declare a trigger channel or the offset", style="yellow",
+                      highlight=False)
         if not al.get("consistent", True):
             err.print("warning: the fit broke the physics (the hot spot before the force, or its peak after the cut "
                       "ended), so its uncertainty spans what the physics allows and the offset is not to be "

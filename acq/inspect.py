@@ -56,7 +56,8 @@ def ir_clock_line(al: dict) -> str:
     if method == "trigger":
         return f"IR clock: from the trigger channel {al.get('channel')!r} (within one DAQ sample)"
     if method.startswith("onset"):
-        flag = "" if al.get("consistent", True) else "; FLAGGED: the fit broke the physical window, not to be trusted"
+        flag = ("; FLAGGED: the fit broke the physical window, not to be trusted" if not al.get("consistent", True)
+                else "; WEAK: uncertain by more than one feature hop" if al.get("weak") else "")
         where = ", at the robot's tool tip" if al.get("source") == "tool tip" else ", from the frames' hot spot"
         return (f"IR clock: estimated from the cut, offset {al['offset_s']:+.3f} s +/- {al['uncertainty_s']:.3f} s"
                 f"{where}{flag}")

@@ -57,6 +57,9 @@ TOP_K = 5
 LAGS_S = (0.3, 1.0, 4.0)
 #: offsets searched [s] (relative to the onsets' difference; positive: the IR later)
 SEARCH_S = (-0.5, 3.0)
+#: an estimate less certain than this [s] is weak: one hop of the features' windows (``FeatureSpec.hop_s``),
+#: so its labels may sit a window off the features they are paired with
+WEAK_S = 0.05
 
 
 @dataclass(frozen=True)
@@ -88,7 +91,7 @@ class Alignment:
                "offset_s": self.offset_ns / 1e9, "uncertainty_s": self.uncertainty_s,
                "force_onset_ns": self.force_onset_ns, "ir_onset_own_clock_ns": self.ir_onset_ns,
                "frames_used": self.frames_used, "statistical_uncertainty_s": self.statistical_s,
-               "consistent": self.consistent,
+               "consistent": self.consistent, "weak": bool(self.uncertainty_s > WEAK_S),
                "window_s": [v if np.isfinite(v) else None for v in self.window_s]}
         if self.source != "hot spot":
             out["hot_spot_offset_s"], out["explained"] = self.hot_spot_offset_s, self.explained

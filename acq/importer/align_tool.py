@@ -19,9 +19,10 @@ after the cut. Which pixels those are depends on the offset itself, so:
    compared (reading the region where the tool is not leaves few frames and little to explain).
 2. Two finer passes on a 1 ms grid, the region read again at each new answer; a pass is kept only where
    the fit of the region read at its answer explains more (at slow feeds an unchecked pass drifted).
-3. The answer's statistical uncertainty is at least half the range of the candidates whose fit comes
-   within ``NEAR_SHARE`` of the best one's: where the changes are mostly noise, answers far apart fit
-   about as well, and the profile around one of them does not see the others.
+3. The answer's statistical uncertainty is at least half the range of the candidates whose fit leaves
+   at most ``NEAR_FACTOR`` times the best one's share of the changes unexplained: where the changes are
+   mostly noise, answers far apart fit about as well, and the profile around one of them does not see
+   the others.
 
 The envelope's blocks are timed at their middle here (the onset estimate times them at their last
 sample, 2.5 ms later at 51.2 kS/s).
@@ -52,10 +53,10 @@ MIN_PAIRS = 20
 #: warm trail) fits the lag model well at slow feeds: a 1.5 mm/s development rib chose it, 1 s early.
 #: (On the twin's development ribs the hot spot rose 25 to 885 ms after the force.)
 EARLIEST_S = -0.25
-#: candidates whose fit leaves within this share of the changes of the best one's unexplained are as good
-#: an answer: the reading itself moves the share by about as much (the region and its flags move with
-#: the offset; at slow feeds a few ms moved it by 0.07-0.16)
-NEAR_SHARE = 0.1
+#: candidates whose fit leaves at most this many times the best one's share of the changes unexplained are
+#: as good an answer: the reading itself moves the share by about a tenth to a fifth (the region and its
+#: flags move with the offset; at slow feeds a few ms moved it from 0.67 to 0.74)
+NEAR_FACTOR = 1.25
 #: most frames held for the search (30 s at 25 Hz, 74 MB at 256 x 192), from 4 s before the cut's onset as
 #: the latest candidate would place them (a baseline before the cut for every candidate)
 FRAME_CAP = 750
@@ -102,7 +103,7 @@ class ToolFit:
     statistical_s: float  # the profile's half width (delta chi^2 = 1, AR(1)-corrected) [s]
     frames_used: int
     explained: float  # share of the frame-to-frame changes the fit explains (R^2)
-    #: half the range of the candidates that fit within ``NEAR_SHARE`` of the best one, and the answer [s]
+    #: half the range of the candidates that fit within ``NEAR_FACTOR`` of the best one, and the answer [s]
     near_s: float = 0.0
 
 
@@ -174,7 +175,7 @@ def refine_offset(env_t: np.ndarray, env: np.ndarray, fs_hz: float, t_own: np.nd
         if share_n > share:
             break
         offset, share, used, t_f, dy, pair = new, share_n, int(pair_n.sum()), t_n, dy_n, pair_n
-    near = [r[1] for r in rows if r[0] <= best[0] + NEAR_SHARE] + [offset]
+    near = [r[1] for r in rows if r[0] <= best[0] * NEAR_FACTOR] + [offset]
     return ToolFit(offset, unc, used, 1.0 - share, (max(near) - min(near)) / 2)
 
 

@@ -93,6 +93,16 @@ def test_acq_info_names_how_the_ir_clock_was_found():
     assert ir_clock_line(est) == "IR clock: estimated from the cut, offset -0.250 s +/- 0.021 s, from the frames' hot spot"
     assert ir_clock_line(est | {"source": "tool tip"}).endswith("0.021 s, at the robot's tool tip")
     assert "FLAGGED" in ir_clock_line(est | {"consistent": False, "uncertainty_s": 0.54})
+    assert ir_clock_line(est | {"weak": True, "uncertainty_s": 0.2}).endswith("WEAK: uncertain by more than one feature hop")
     assert "trigger channel 'cam_trigger'" in ir_clock_line({"method": "trigger", "channel": "cam_trigger"})
     assert ir_clock_line({"method": "declared", "offset_s": 0.1}) == "IR clock: declared in the mapping (offset +0.100 s)"
     assert ir_clock_line({"method": "none"}) == "IR clock: no IR stream"
+
+
+def test_an_estimate_is_weak_beyond_one_feature_hop():
+    from acq.importer.align import WEAK_S, Alignment
+    from features.spec import FeatureSpec
+
+    assert WEAK_S == FeatureSpec().hop_s
+    assert not Alignment(0, WEAK_S, 0, 0, 10).to_dict()["weak"]
+    assert Alignment(0, WEAK_S + 1e-3, 0, 0, 10).to_dict()["weak"]

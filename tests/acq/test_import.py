@@ -116,7 +116,7 @@ def test_onset_alignment_recovers_an_injected_offset_within_10_ms(long_cut, tmp_
             n_sources = len(open_session(path).manifest.provenance["sources"])
             assert f"imported by acq import from {n_sources} files" in shown
             assert "IR clock: estimated from the cut, offset" in shown
-            assert "FLAGGED" not in shown
+            assert "FLAGGED" not in shown and "WEAK" not in shown and "warning" not in r.stderr
         else:
             path = run_import(ImportConfig(mapping=p, out=tmp_path / "s", overwrite=True)).path
         a = open_session(path).manifest.provenance["alignment"]["thermal"]
@@ -287,10 +287,13 @@ def test_a_weak_fit_at_a_slow_feed_says_how_uncertain_it_is(tmp_path):
     rec = record(RecordConfig(out=tmp_path / "rec", specimen="rib-14", v_f=2.0, duration_s=12.0, seed=113,
                               session_id="slow")).path
     p = export_session(rec, tmp_path / "x", ExportOptions(ir_offset_s=-0.839))
-    path = run_import(ImportConfig(mapping=p, out=tmp_path / "s")).path
+    r = run_acq("import", p, "--out", tmp_path / "s")
+    assert r.returncode == 0 and "warning: the IR clock is uncertain by more than one feature hop" in r.stderr
+    path = Path(r.stdout.strip().splitlines()[-1])
+    assert "WEAK" in run_acq("info", path).stdout
     a = open_session(path).manifest.provenance["alignment"]["thermal"]
     exposed = pl.read_parquet(rec / "truth_ir.parquet")["exposure_t_ns"].to_numpy()
     err_s = float(np.median(open_session(path).ir["t_ns"].to_numpy() - exposed)) / 1e9
     assert a["source"] == "tool tip" and a["explained"] < 0.5
     assert a["near_candidates_s"] > 0.1 and a["statistical_uncertainty_s"] >= a["near_candidates_s"]
-    assert abs(err_s) <= 2 * a["uncertainty_s"]
+    assert abs(err_s) <= 2 * a["uncertainty_s"] and a["weak"]
