@@ -34,7 +34,7 @@ from acq.importer import ImportConfig, run_import
 from acq.importer.export_fixture import ExportOptions, export_session
 from acq.recorder import RecordConfig, record
 
-SPECIMENS = "rib-57,rib-58,rib-59,rib-60,rib-61,rib-62,rib-63,rib-64"  # fresh when docs/import.md was measured
+SPECIMENS = "rib-65,rib-66,rib-67,rib-68,rib-69,rib-70,rib-71,rib-72"  # fresh when docs/import.md was measured
 FEEDS = "2.5,3.5,3.0,2.0,4.5,1.5,5.0,3.0"
 
 
@@ -52,7 +52,7 @@ def measure(specimen: str, v_f: float, seed: int, seconds: float, work: Path) ->
     hot = err - (al["offset_s"] - al.get("hot_spot_offset_s", al["offset_s"]))
     return {"specimen": specimen, "v_f": v_f, "injected_s": offset, "onset_err_s": to_exposure, "hot_err_s": hot,
             "fit_err_s": err, "offset_err_s": -al["offset_s"] - offset, "unc_s": al["uncertainty_s"],
-            "consistent": al["consistent"], "source": al.get("source", "hot spot"),
+            "consistent": al["consistent"], "source": al.get("source", "hot spot"), "weak": al.get("weak", False),
             "unwidened_unc_s": al.get("unwidened_uncertainty_s", al["uncertainty_s"])}
 
 
@@ -78,6 +78,7 @@ def main() -> None:
                   f"  FLAGGED: broke the physical window (uncertainty {r['unwidened_unc_s'] * 1e3:.1f} ms before "
                   "the window widened it)"), flush=True)
     on, hot, fit = (np.abs([r[k] for r in rows]) * 1e3 for k in ("onset_err_s", "hot_err_s", "fit_err_s"))
+    weak = [f"{r['fit_err_s'] * 1e3:+.0f}" for r in rows if r["weak"]]
     cover = lambda u: int(sum(abs(r["fit_err_s"]) <= 2 * r[u] for r in rows))  # noqa: E731
     print(f"\n{len(rows)} specimens, error against the exposures | onset difference | hot spot fit | acq import | "
           "ratio hot spot / acq import")
@@ -88,7 +89,8 @@ def main() -> None:
         print(f"within {lim} ms | {int(np.sum(on <= lim))} | {int(np.sum(hot <= lim))} | {int(np.sum(fit <= lim))} |")
     print(f"error within 2 x its uncertainty: {cover('unc_s')} of {len(rows)} ({cover('unwidened_unc_s')} without "
           f"the physical window's widening); flagged as breaking the window: "
-          f"{sum(not r['consistent'] for r in rows)}")
+          f"{sum(not r['consistent'] for r in rows)}; weak (uncertain by more than one feature hop): "
+          f"{len(weak)}, their errors {', '.join(weak) or '-'} ms")
 
 
 if __name__ == "__main__":
