@@ -5,5 +5,4 @@ from .labels import LabelConfig, SessionLabels, estimate_latency, fresh_surface_
 from .radiometry import celsius_to_raw, raw_to_celsius
 
 __all__ = ["CameraModel", "LabelConfig", "SessionLabels", "celsius_to_raw", "estimate_latency", "fresh_surface_rise",
-           "label_session",
-           "labels_at", "raw_to_celsius"]
+           "label_session", "labels_at", "raw_to_celsius"]

@@ -118,8 +118,8 @@ def estimate_alignment(daq: DaqSource, frames: FrameSource, t_own: np.ndarray, v
     if fit is None:
         return est
     # not judged by the hot spot's physical window: its onset and peak are the whole frame's, which at a
-    # cut's start reads warm pixels before the force passes its threshold (a right answer broke it)
-    # its uncertainty covers the candidates that fit about as well (at slow feeds they are far apart)
+    # cut's start reads warm pixels before the force passes its threshold (a right answer broke it); the
+    # uncertainty covers the candidates that fit about as well (at slow feeds they are far apart)
     return judged(est, int(round(fit.offset_s * 1e9)), max(fit.statistical_s, fit.near_s),
                   1e9 / float(np.median(np.diff(t_own))), frames_used=fit.frames_used, source="tool tip",
                   hot_spot_offset_s=est.offset_ns / 1e9, explained=round(fit.explained, 4), near_s=fit.near_s)

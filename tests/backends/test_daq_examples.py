@@ -26,10 +26,10 @@ def _signals(pid: int) -> str:
 
 
 #: starts an example with Ctrl+C raising KeyboardInterrupt, as in a terminal, whatever this process was given:
-#: a process started with SIGINT ignored (a CI job launched in the background by a non-interactive shell, or a
-#: library's C ``system()`` waiting in another thread) passes that on through exec, and an example started
-#: so read on through every Ctrl+C (seen in CI; reproduced by ignoring SIGINT here). Done in the example's
-#: own interpreter, not through ``preexec_fn`` (forking through one aborted an example: grpc's fork handlers).
+#: a process started with SIGINT ignored (as a job a non-interactive shell starts in the background is)
+#: passes that on through exec, and an example started so read on through every Ctrl+C (seen in CI;
+#: reproduced by ignoring SIGINT here). Done in the example's own interpreter, not through ``preexec_fn``
+#: (forking through one aborted an example: grpc's fork handlers).
 _AS_FROM_A_TERMINAL = ("import runpy, signal, sys; signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT}); "
                        "signal.signal(signal.SIGINT, signal.default_int_handler); sys.argv = sys.argv[1:]; "
                        "runpy.run_path(sys.argv[0], run_name='__main__')")
@@ -51,15 +51,7 @@ def _run(srv, name, *, stop_after_s=None, stdin=None, timeout_s=30.0, cwd=HERE):
             time.sleep(0.05)
         time.sleep(stop_after_s)
         if stdin is None:
-            # Ctrl+C, and again if the example is still reading 5 s later, as a person would press it: one
-            # was lost once (the example went on reading for 30 s, in a run of the realtime tests alone)
-            for _ in range(3):
-                proc.send_signal(signal.SIGINT)
-                try:
-                    proc.wait(5.0)
-                    break
-                except subprocess.TimeoutExpired:
-                    continue
+            proc.send_signal(signal.SIGINT)  # Ctrl+C
     states = f"example {_signals(proc.pid)}, this process {_signals(os.getpid())}"
     try:
         out, err = proc.communicate(stdin, timeout=timeout_s)
