@@ -226,7 +226,7 @@ class TwinPlant:
         self._prev_tip_mm = self.world_to_bone_mm(fk(self.q)[0])
         self._prev_bin = int(self.geo.bin_of(self.geo.path_coords(*self._prev_tip_mm[:2])[0]))
         self._dir = 1.0
-        self._dt_last = 0.0
+        self._dt_last = 0.0  # rise at the end of the last tick [K]
         self._torque_prev = 0.0  # previous tick's cutting torque [N m] (spindle droop feedback)
         self._pending: list[tuple[float, float, np.ndarray, bool]] = []
         self._kin: list[_Kinematics] = []  # ticks advanced whose physics is deferred
@@ -398,7 +398,13 @@ class TwinPlant:
             n_meas = n_act + N_NOISE_RPM * tick_noise[:, 1]
         else:
             n_meas = n_ramp - DROOP_RPM_PER_NM * f["torque"] + N_NOISE_RPM * tick_noise[:, 1]
-        frames = self._frames(k0, m, t_k, pos, rot, s, dirs, bins, dt_rise, cut)
+        # ``thermal.step`` gives each tick's rise at the tick's end (its power heated the surface over it);
+        # at the tick's start t_k, where the frames and the truth are stamped, the surface is at the
+        # previous tick's value
+        dt_at = np.r_[self._dt_last, dt_rise[:-1]] if m else dt_rise
+        if m:
+            self._dt_last = float(dt_rise[-1])
+        frames = self._frames(k0, m, t_k, pos, rot, s, dirs, bins, dt_at, cut)
         volts = self._daq(k0, m, n_act, fvec, f, layer, burst, daq_out)
         jit_rx = np.abs(tick_noise[:, 2:4]) * 4e-4 + 5e-4
         return PlantBlock(
@@ -407,7 +413,7 @@ class TwinPlant:
             robot_t_s=robot.robot_t_s, q=robot.q, q_cmd=robot.q_cmd, tcp_pos=pos, tcp_quat=robot.tcp_quat,
             tcp_pos_cmd=robot.tcp_pos_cmd,
             spindle_t_s=t_k + jit_rx[:, 1], n_cmd=n_cmd, n_meas=n_meas,
-            truth_t_s=t_k, dT=dt_rise, layer=layer, hardness=hard, depth_mm=depth, cutting=cut,
+            truth_t_s=t_k, dT=dt_at, layer=layer, hardness=hard, depth_mm=depth, cutting=cut,
             force_mean_n=fvec, irrigation_flow_ml_min=flow, n_actual=np.array(n_act, dtype=float),
         )
 
@@ -440,19 +446,19 @@ class TwinPlant:
         self._torque_prev = prev
         return out
 
-    def _frames(self, k0, m, t_k, pos, rot, s, dirs, bins, dt_rise, cut):
+    def _frames(self, k0, m, t_k, pos, rot, s, dirs, bins, dt_at, cut):
         """Update the IR trail tick by tick and render the frames exposed in these ticks."""
         tpf = self.rig.ticks_per_frame
         expose_s = s - dirs * (EXPOSE_MM + HOLD_MM + 0.05) * self.geo.mm_to_s(s)
         exp_bins = self.geo.bin_of(expose_s)
         start = 0
         for i in range((-k0) % tpf, m, tpf):
-            self._expose(exp_bins, dt_rise, t_k, cut, start, i + 1)
+            self._expose(exp_bins, dt_at, t_k, cut, start, i + 1)
             start = i + 1
             frame, occl = self.ir.render((k0 + i) // tpf, float(t_k[i]), pos[i], -rot[i][:, 2], float(s[i]),
-                                         float(dirs[i]), float(dt_rise[i]), bool(cut[i]))
+                                         float(dirs[i]), float(dt_at[i]), bool(cut[i]))
             self._pending.append((t_k[i] + self.rig.ir_latency_s, t_k[i], frame, occl))
-        self._expose(exp_bins, dt_rise, t_k, cut, start, m)
+        self._expose(exp_bins, dt_at, t_k, cut, start, m)
         t_end = (k0 + m) * self.dt
         ready = [p for p in self._pending if p[0] <= t_end + 1e-9]
         self._pending = [p for p in self._pending if p[0] > t_end + 1e-9]
@@ -462,10 +468,10 @@ class TwinPlant:
         return (np.array([p[0] for p in ready]), np.stack([p[2] for p in ready]),
                 np.array([p[1] for p in ready]), np.array([p[3] for p in ready]))
 
-    def _expose(self, exp_bins, dt_rise, t_k, cut, lo, hi) -> None:
+    def _expose(self, exp_bins, dt_at, t_k, cut, lo, hi) -> None:
         sel = np.flatnonzero(cut[lo:hi]) + lo
         if sel.size:
-            self.ir.expose(exp_bins[sel], dt_rise[sel], t_k[sel])
+            self.ir.expose(exp_bins[sel], dt_at[sel], t_k[sel])
 
     def _force_wave_gains(self, n_rpm: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
         """Per-tick gains (tooth passing, runout) of the force modulation that keep it below Nyquist at

@@ -211,7 +211,7 @@ def _search(coarse_grid, step_s, t_ns, dy, env_t, basis, usable=None) -> tuple[f
         r = dy - _fit(t_ns + grid[best] * 1e9, dy, keep, env_t, basis)
         if not last:
             keep = usable & (np.abs(r) <= 4 * 1.4826 * np.median(np.abs(r[usable])) + 1e-9)
-    sigma2 = res[best] / max(1, int(keep.sum()) - len(LAGS_S))  # on the pairs the profile was made of
+    sigma2 = res[best] / max(1, int(keep.sum()) - len(basis))  # on the pairs the profile was made of
     r = r[keep]
     rho = float(np.corrcoef(r[:-1], r[1:])[0, 1]) if len(r) > 2 and np.std(r) > 0 else 0.0
     rho = min(max(rho, 0.0), 0.9) if np.isfinite(rho) else 0.0

@@ -11,8 +11,8 @@ after the cut. Which pixels those are depends on the offset itself, so:
 1. Candidates every ``CANDIDATE_STEP_S`` over the search window, which starts ``EARLIEST_S`` before the
    onsets' difference (heat is not seen before the burr touches the bone), and the onset estimate's own
    answer where that is inside: for each, the region's rise is read with the frames placed there, and the
-   offset within half a step either side that best fits the rise's frame-to-frame changes (the lag model
-   of the force envelope, as the onset estimate fits them) is found. The region is read again at each
+   offset within half a step either side (on a ``LOCAL_STEP_S`` grid) that best fits the rise's
+   frame-to-frame changes (a non-negative mix of the force envelope's ``TOOL_LAGS_S`` lags) is found. The region is read again at each
    offset found, and the one whose own reading the fit there explains best wins (scored on the reading
    at the candidate instead, a slow development rib chose an answer 0.7 s off whose own reading the fit
    explained 3 % of); a candidate that leaves fewer than ``MIN_SHARE`` of the most usable frames is not
@@ -42,9 +42,18 @@ from scipy.signal import lfilter
 from labeling import CameraModel, LabelConfig, fresh_surface_rise
 from labeling.labels import FLAG_OK, saline_temp_c
 
-from .align import HOP, LAGS_S, SEARCH_S, _profile, _search
+from .align import HOP, SEARCH_S, _profile, _search
 
 CANDIDATE_STEP_S = 0.25
+#: the grid [s] on which each candidate's best offset within half a step is found (on a 10 ms grid the
+#: answers sat on it: the finer passes are kept only where a new reading explains more, and the reading
+#: moves by more than a few ms of offset change the fit)
+LOCAL_STEP_S = 0.001
+#: first-order lags [s] of the envelope whose non-negative mix models the fresh surface's rise, an octave
+#: apart up to the bulk's 4 s: its cutting-zone lag follows the tool's travel (0.3-1.2 s at 1.5-5 mm/s on
+#: the twin), and three lags (0.3, 1, 4 s, the onset estimate's) fit it with an error of shape that trades
+#: against the offset (on 17 development ribs the errors above 2 mm/s leaned -7 ms with them, -3 with these)
+TOOL_LAGS_S = (0.2, 0.4, 0.8, 1.6, 4.0)
 MIN_SHARE = 0.6
 MIN_PAIRS = 20
 #: the earliest answer [s], relative to the onsets' difference: heat is not seen before the burr touches
@@ -130,7 +139,7 @@ def refine_offset(env_t: np.ndarray, env: np.ndarray, fs_hz: float, t_own: np.nd
     pairs."""
     t_mid = env_t - int(round((HOP - 1) / 2 / fs_hz * 1e9))
     dt = float(np.median(np.diff(env_t))) / 1e9
-    basis = [lfilter([1 - np.exp(-dt / tau)], [1, -np.exp(-dt / tau)], env) for tau in LAGS_S]
+    basis = [lfilter([1 - np.exp(-dt / tau)], [1, -np.exp(-dt / tau)], env) for tau in TOOL_LAGS_S]
     start = force_onset_ns - int((4.0 + search_s[1]) * 1e9)
     i0 = int(np.searchsorted(t_own + int(first_offset_s * 1e9), start))
     i1 = min(len(t_own), i0 + FRAME_CAP)
@@ -143,7 +152,7 @@ def refine_offset(env_t: np.ndarray, env: np.ndarray, fs_hz: float, t_own: np.nd
         return (t_f, *_changes(*_rise(t_f, frames, view, t_mid, env, config)))
 
     half = CANDIDATE_STEP_S / 2 + 0.02
-    local = np.arange(-half, half + 1e-9, 0.01)
+    local = np.arange(-half, half + 1e-9, LOCAL_STEP_S)
     cands = list(onset_offset_s + np.arange(search_s[0], search_s[1] + 1e-9, CANDIDATE_STEP_S))
     cands += [first_offset_s] if first_offset_s >= earliest else []
     found = []  # each candidate's best offset within half a step, for the region read at the candidate

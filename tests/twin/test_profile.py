@@ -43,9 +43,11 @@ def _phys(block):
 _FIELDS = ["daq_volts", "ir_raw", "ir_t_s", "ir_occluded", "q", "q_cmd", "tcp_pos", "n_meas", "dT", "layer",
            "hardness", "depth_mm", "cutting", "robot_t_s", "spindle_t_s", "force_mean_n"]
 #: Per field of the blocks of three cuts: (size, sum, sum of |x|, sum of x^2) of the plant before profiles
-#: existed (commit 1f52f62), with two changes of the physics since, in both profiles: the cutting zone's
-#: heating settles over a travel, not a time (``twin.thermal.ThermalLag``), and the hardness is that of the
-#: mix of layers the ball's leading half engages (``twin.response.engaged_layer_share``). Until 2026-12 they
+#: existed (commit 1f52f62), with three changes of the physics since, in both profiles: the cutting zone's
+#: heating settles over a travel, not a time (``twin.thermal.ThermalLag``), the hardness is that of the
+#: mix of layers the ball's leading half engages (``twin.response.engaged_layer_share``), and the frames
+#: and the truth stamped at a tick's start show the rise there, not the one its power leads to at its end
+#: (``TwinPlant._physics``; ``ir_raw`` and ``dT`` moved, nothing else). Until 2026-12 they
 #: were SHA-256 digests of the bytes, which another CPU breaks: numpy's vector code rounds a last bit
 #: differently on an AVX2 machine than on an AVX-512 one, and the recursions carry it on. These sums were
 #: recorded (``python tests/twin/test_profile.py --record``) from the code that had matched the digests,
