@@ -52,7 +52,7 @@ LOCAL_STEP_S = 0.001
 #: first-order lags [s] of the envelope whose non-negative mix models the fresh surface's rise, an octave
 #: apart up to the bulk's 4 s: its cutting-zone lag follows the tool's travel (0.3-1.2 s at 1.5-5 mm/s on
 #: the twin), and three lags (0.3, 1, 4 s, the onset estimate's) fit it with an error of shape that trades
-#: against the offset (on 17 development ribs the errors above 2 mm/s leaned -7 ms with them, -3 with these)
+#: against the offset (on 17 development ribs the errors above 2 mm/s leaned -7 ms with them, -4 with these)
 TOOL_LAGS_S = (0.2, 0.4, 0.8, 1.6, 4.0)
 MIN_SHARE = 0.6
 MIN_PAIRS = 20
