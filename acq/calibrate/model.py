@@ -94,5 +94,6 @@ def simulate(trace: SessionTrace, kin: PathKinematics, base: Base, values: dict[
     hi = np.clip(trace.win_ticks[:, 1], lo + 1, len(ms))
     f_rms = np.sqrt((csum[hi] - csum[lo]) / np.maximum(hi - lo, 1))
     ticks = trace.label_tick - values.get("ir_latency_s", 0.0) / TICK_S
-    d_t = np.interp(ticks, np.arange(len(out["dT"]), dtype=float), out["dT"])
+    # the rise a tick's power brings holds at the tick's end; a fresh state (0 K) at the first tick's start
+    d_t = np.interp(ticks, np.arange(len(out["dT"]) + 1, dtype=float), np.r_[0.0, out["dT"]])
     return f_rms, d_t + values.get("label_offset_k", 0.0)
