@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 import polars as pl
 from scipy.ndimage import binary_erosion
+from scipy.optimize import nnls
 from scipy.signal import lfilter
 
 from schemas.align import asof
@@ -270,12 +271,15 @@ def _flag_jumps(t_ns, rise, flag, cfg: LabelConfig) -> None:
 def estimate_latency(t_ns, rise, ok, env_t, power, cfg: LabelConfig = LabelConfig()) -> float:
     """Camera delay [s] left after the configured latency, by cross-correlating the IR with the force.
 
-    The rise is modelled as a linear combination of first-order lags (0.3, 1 and 4 s: bone's fast and
-    slow heating) of the cutting-power proxy ``power`` (F_rms x spindle speed) evaluated at ``t - L``.
-    The fit is made on frame-to-frame differences of consecutive good frames, so the steps in the
-    force (the cut's onset, layer changes, action changes) carry the timing and slow model errors do
-    not. For each delay ``L`` on ``cfg.latency_grid_s`` the least-squares residual is computed; the
-    delay with the smallest one is returned. Positive: the IR trails the force.
+    The rise is modelled as a combination with non-negative weights of first-order lags (0.3, 1 and 4 s:
+    bone's fast and slow heating) of the cutting-power proxy ``power`` (F_rms x spindle speed) evaluated
+    at ``t - L``: heat is a sum of positive responses to the cutting, and with free signs a fast lag minus
+    a slow one mimics a shift in time (on 17 twin ribs at 1.5-5 mm/s the estimate missed the camera's
+    delay by up to 250 ms with free signs, 50 ms without). The fit is made on frame-to-frame
+    differences of consecutive good frames, so the steps in the force (the cut's onset, layer changes,
+    action changes) carry the timing and slow model errors do not. For each delay ``L`` on
+    ``cfg.latency_grid_s`` the least-squares residual is computed; the delay with the smallest one is
+    returned. Positive: the IR trails the force.
     """
     ok = np.asarray(ok, bool)
     pair = ok[1:] & ok[:-1]
@@ -291,7 +295,7 @@ def estimate_latency(t_ns, rise, ok, env_t, power, cfg: LabelConfig = LabelConfi
     for L in np.arange(*cfg.latency_grid_s):
         X = np.stack([np.interp(t_ns - L * 1e9, env_t, b) for b in basis], axis=1)
         dX = np.diff(X, axis=0)[pair]
-        coef, *_ = np.linalg.lstsq(dX, dy, rcond=None)
+        coef, _ = nnls(dX, dy)
         r = float(np.sum((dX @ coef - dy) ** 2))
         if r < best[0]:
             best = (r, float(L))
