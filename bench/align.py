@@ -34,7 +34,7 @@ from acq.importer import ImportConfig, run_import
 from acq.importer.export_fixture import ExportOptions, export_session
 from acq.recorder import RecordConfig, record
 
-SPECIMENS = "rib-73,rib-74,rib-75,rib-76,rib-77,rib-78,rib-79,rib-80"  # fresh when docs/import.md was measured
+SPECIMENS = "rib-81,rib-82,rib-83,rib-84,rib-85,rib-86,rib-87,rib-88"  # fresh when docs/import.md was measured
 FEEDS = "2.5,3.5,3.0,2.0,4.5,1.5,5.0,3.0"
 
 

@@ -24,8 +24,10 @@ after the cut. Which pixels those are depends on the offset itself, so:
    mostly noise, answers far apart fit about as well, and the profile around one of them does not see
    the others.
 
-The envelope's blocks are timed at their middle here (the onset estimate times them at their last
-sample, 2.5 ms later at 51.2 kS/s).
+The envelope's blocks are timed at their last sample, as the onset estimate times them: a discrete lag's
+output at a block takes in that block's whole power, whose heat has arrived by the block's end (timed at
+their middle, 2.5 ms earlier at 51.2 kS/s, the answers on 17 development ribs of the corrected twin
+leaned 2-3 ms earlier, -4 ms above 2 mm/s instead of -2).
 
 Measured on the twin (``bench/align.py``, docs/import.md): it removes the onset estimate's gross
 failures (hundreds of ms on some ribs), and at slow feeds (1.5-2 mm/s) the frame-to-frame changes are
@@ -42,7 +44,7 @@ from scipy.signal import lfilter
 from labeling import CameraModel, LabelConfig, fresh_surface_rise
 from labeling.labels import FLAG_OK, saline_temp_c
 
-from .align import HOP, SEARCH_S, _profile, _search
+from .align import SEARCH_S, _profile, _search
 
 CANDIDATE_STEP_S = 0.25
 #: the grid [s] on which each candidate's best offset within half a step is found (on a 10 ms grid the
@@ -128,16 +130,15 @@ def _changes(rise, ok):
     return np.diff(np.where(ok, rise, 0.0)), ok[1:] & ok[:-1]
 
 
-def refine_offset(env_t: np.ndarray, env: np.ndarray, fs_hz: float, t_own: np.ndarray, read_frame, view: ToolView,
+def refine_offset(env_t: np.ndarray, env: np.ndarray, t_own: np.ndarray, read_frame, view: ToolView,
                   onset_offset_s: float, first_offset_s: float, force_onset_ns: int,
                   search_s: tuple[float, float] = (EARLIEST_S, SEARCH_S[1]),
                   config: LabelConfig = LabelConfig()) -> ToolFit | None:
     """The offset [s] of the frames (own-clock times ``t_own``, ``read_frame(i)``) against the envelope
-    (``env_t`` block ends, ``env`` F_rms [N], at ``fs_hz`` samples per second), searched over
+    (``env_t`` block ends, ``env`` F_rms [N]), searched over
     ``onset_offset_s`` (the onsets' difference) + ``search_s`` and at ``first_offset_s`` (the onset
     estimate's answer) where that is inside; None when no candidate leaves ``MIN_PAIRS`` usable frame
     pairs."""
-    t_mid = env_t - int(round((HOP - 1) / 2 / fs_hz * 1e9))
     dt = float(np.median(np.diff(env_t))) / 1e9
     basis = [lfilter([1 - np.exp(-dt / tau)], [1, -np.exp(-dt / tau)], env) for tau in TOOL_LAGS_S]
     start = force_onset_ns - int((4.0 + search_s[1]) * 1e9)
@@ -149,7 +150,7 @@ def refine_offset(env_t: np.ndarray, env: np.ndarray, fs_hz: float, t_own: np.nd
 
     def read(offset_s):
         t_f = t_own + int(round(offset_s * 1e9))
-        return (t_f, *_changes(*_rise(t_f, frames, view, t_mid, env, config)))
+        return (t_f, *_changes(*_rise(t_f, frames, view, env_t, env, config)))
 
     half = CANDIDATE_STEP_S / 2 + 0.02
     local = np.arange(-half, half + 1e-9, LOCAL_STEP_S)
@@ -161,12 +162,12 @@ def refine_offset(env_t: np.ndarray, env: np.ndarray, fs_hz: float, t_own: np.nd
         if pair.sum() < MIN_PAIRS:
             continue
         grid = local[c + local >= earliest]
-        found.append(c + float(grid[int(np.argmin(_profile(grid, t_f, dy, pair, t_mid, basis)))]))
+        found.append(c + float(grid[int(np.argmin(_profile(grid, t_f, dy, pair, env_t, basis)))]))
     rows = []  # (unexplained share, offset [s], usable pairs, reading): the region read at the offset found
     for off in found:
         t_f, dy, pair = read(off)
         if pair.sum() >= MIN_PAIRS:
-            rows.append((_unexplained(t_f, dy, pair, t_mid, basis), off, int(pair.sum()), (t_f, dy, pair)))
+            rows.append((_unexplained(t_f, dy, pair, env_t, basis), off, int(pair.sum()), (t_f, dy, pair)))
     if not rows:
         return None
     most = max(r[2] for r in rows)
@@ -177,10 +178,10 @@ def refine_offset(env_t: np.ndarray, env: np.ndarray, fs_hz: float, t_own: np.nd
     for _ in range(2):  # a pass is kept only where the region read at its answer is explained better
         if pair.sum() < MIN_PAIRS:
             break
-        g, unc = _search(np.arange(-0.03, 0.03 + 1e-9, 0.005), 1e-3, t_f, dy, t_mid, basis, pair)
+        g, unc = _search(np.arange(-0.03, 0.03 + 1e-9, 0.005), 1e-3, t_f, dy, env_t, basis, pair)
         new = max(offset + g, earliest)
         t_n, dy_n, pair_n = read(new)
-        share_n = _unexplained(t_n, dy_n, pair_n, t_mid, basis) if pair_n.sum() >= MIN_PAIRS else np.inf
+        share_n = _unexplained(t_n, dy_n, pair_n, env_t, basis) if pair_n.sum() >= MIN_PAIRS else np.inf
         if share_n > share:
             break
         offset, share, used, t_f, dy, pair = new, share_n, int(pair_n.sum()), t_n, dy_n, pair_n
@@ -188,9 +189,9 @@ def refine_offset(env_t: np.ndarray, env: np.ndarray, fs_hz: float, t_own: np.nd
     return ToolFit(offset, unc, used, 1.0 - share, (max(near) - min(near)) / 2)
 
 
-def _unexplained(t_f, dy, pair, t_mid, basis) -> float:
+def _unexplained(t_f, dy, pair, env_t, basis) -> float:
     """The share of the changes ``dy`` (on ``pair``) the fit at the frames' own times leaves unexplained."""
-    return float(_profile(np.zeros(1), t_f, dy, pair, t_mid, basis)[0]) / _spread(dy[pair])
+    return float(_profile(np.zeros(1), t_f, dy, pair, env_t, basis)[0]) / _spread(dy[pair])
 
 
 def _spread(dy: np.ndarray) -> float:

@@ -113,7 +113,7 @@ def estimate_alignment(daq: DaqSource, frames: FrameSource, t_own: np.ndarray, v
     env_t, env = force_envelope(daq.blocks(SCAN_BLOCK), idx, scale, daq.sample_t_ns, 0.2, daq.fs_hz)
     est = estimate_offset(env_t, env, t_own, hot_spot(frames.frames(), IR_KELVIN_SCALE))
     fit = None if view is None else refine_offset(
-        env_t, env, daq.fs_hz, t_own, frames.read, view, (est.force_onset_ns - est.ir_onset_ns) / 1e9,
+        env_t, env, t_own, frames.read, view, (est.force_onset_ns - est.ir_onset_ns) / 1e9,
         est.offset_ns / 1e9, est.force_onset_ns)
     if fit is None:
         return est
