@@ -12,8 +12,8 @@ after the cut. Which pixels those are depends on the offset itself, so:
    onsets' difference (heat is not seen before the burr touches the bone), and the onset estimate's own
    answer where that is inside: for each, the region's rise is read with the frames placed there, and the
    offset within half a step either side (on a ``LOCAL_STEP_S`` grid) that best fits the rise's
-   frame-to-frame changes (a non-negative mix of the force envelope's ``TOOL_LAGS_S`` lags) is found. The region is read again at each
-   offset found, and the one whose own reading the fit there explains best wins (scored on the reading
+   frame-to-frame changes (a non-negative mix of the force envelope's ``TOOL_LAGS_S`` lags) is found.
+   The region is read again at each offset found, and the one whose own reading the fit there explains best wins (scored on the reading
    at the candidate instead, a slow development rib chose an answer 0.7 s off whose own reading the fit
    explained 3 % of); a candidate that leaves fewer than ``MIN_SHARE`` of the most usable frames is not
    compared (reading the region where the tool is not leaves few frames and little to explain).
@@ -48,8 +48,8 @@ from .align import SEARCH_S, _profile, _search
 
 CANDIDATE_STEP_S = 0.25
 #: the grid [s] on which each candidate's best offset within half a step is found (on a 10 ms grid the
-#: answers sat on it: the finer passes are kept only where a new reading explains more, and the reading
-#: moves by more than a few ms of offset change the fit)
+#: answers stayed on it: a finer pass is kept only where its new reading is explained better, and a new
+#: reading changes the fit by more than a few ms of offset do)
 LOCAL_STEP_S = 0.001
 #: first-order lags [s] of the envelope whose non-negative mix models the fresh surface's rise, an octave
 #: apart up to the bulk's 4 s: its cutting-zone lag follows the tool's travel (0.3-1.2 s at 1.5-5 mm/s on
