@@ -15,8 +15,9 @@ after the cut. Which pixels those are depends on the offset itself, so:
    frame-to-frame changes (a non-negative mix of the force envelope's ``TOOL_LAGS_S`` lags) is found.
    The region is read again at each offset found, and the one whose own reading the fit there explains
    best wins (scored on the reading at the candidate instead, a slow development rib chose an answer
-   0.7 s off whose own reading the fit explained 3 % of); a candidate that leaves fewer than ``MIN_SHARE`` of the most usable frames is not
-   compared (reading the region where the tool is not leaves few frames and little to explain).
+   0.7 s off whose own reading the fit explained 3 % of); a candidate that leaves fewer than
+   ``MIN_SHARE`` of the most usable frames is not compared (reading the region where the tool is not
+   leaves few frames and little to explain).
 2. Two finer passes on a 1 ms grid, the region read again at each new answer; a pass is kept only where
    the fit of the region read at its answer explains more (at slow feeds an unchecked pass drifted).
 3. The answer's statistical uncertainty is at least half the range of the candidates whose fit leaves
