@@ -225,3 +225,22 @@ def test_skull_contours_and_cut():
     assert blk.ir_occluded.mean() > 0.6
     assert blk.layer[-1] == 1 and 0.6 < blk.depth_mm[-1] < 1.1
     assert blk.cutting[-1] and np.all(blk.dT >= 0)
+
+
+
+def test_the_rise_stamped_at_a_tick_has_none_of_that_ticks_heat():
+    """A tick's cutting power heats the surface over the tick, so the rise stamped at its start (truth and
+    frames alike) is the one after the tick before: the thermal lag's output one tick later, 0 at first."""
+    plant = TwinPlant(specimen_from_id("rib-01"), seed=3, rig=RIG, profile=IDEAL)
+    lag_out, step = [], plant.thermal.step
+
+    def recorded_step(*args, **kwargs):
+        lag_out.append(step(*args, **kwargs))
+        return lag_out[-1]
+
+    plant.thermal.step = recorded_step
+    proto = LineProtocol(v_f=3.0, n=20_000, a_p=1.0, pre_cut_s=0.4, settle_s=0.1)
+    blocks = [plant.advance_to(t, controller=proto) for t in (1.3, 2.0, 3.2)]  # split: carried across calls
+    d_t, lag = _cat(blocks, "dT"), np.concatenate(lag_out)
+    assert lag.max() > 1.0 and d_t.shape == lag.shape
+    np.testing.assert_array_equal(d_t, np.r_[0.0, lag[:-1]])
