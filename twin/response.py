@@ -260,7 +260,8 @@ def path_response(kin: PathKinematics, spec: Specimen, constants: PlantConstants
     -------
     dict of arrays (m,)
         ``f_mag`` resultant mean force [N], ``force_ms`` expected mean square of the measured resultant
-        [N^2], ``power`` [W], ``dT`` surface temperature rise [K].
+        [N^2], ``power`` [W], ``dT`` surface temperature rise at each tick's end [K] (the plant's truth
+        and frames show it at the next tick's start).
     """
     hard = blended_hardness(spec, kin.layer_share, kin.texture)
     if wear is not None:
