@@ -268,6 +268,12 @@ def _flag_jumps(t_ns, rise, flag, cfg: LabelConfig) -> None:
         ref_t, ref = t_ns[i], rise[i]
 
 
+def lag_basis(x: np.ndarray, dt_s: float, taus_s) -> list[np.ndarray]:
+    """``x`` (n,) sampled every ``dt_s`` [s] through a unit-gain first-order lag of each time constant in
+    ``taus_s`` [s]: the responses a heat model mixes (sample k's output takes in sample k's input)."""
+    return [lfilter([1 - np.exp(-dt_s / tau)], [1, -np.exp(-dt_s / tau)], x) for tau in taus_s]
+
+
 def estimate_latency(t_ns, rise, ok, env_t, power, cfg: LabelConfig = LabelConfig()) -> float:
     """Camera delay [s] left after the configured latency, by cross-correlating the IR with the force.
 
@@ -285,11 +291,7 @@ def estimate_latency(t_ns, rise, ok, env_t, power, cfg: LabelConfig = LabelConfi
     pair = ok[1:] & ok[:-1]
     if pair.sum() < 20:
         return 0.0
-    dt = np.median(np.diff(env_t)) / 1e9
-    basis = []
-    for tau in (0.3, 1.0, 4.0):
-        a = np.exp(-dt / tau)
-        basis.append(lfilter([1 - a], [1, -a], power))
+    basis = lag_basis(power, np.median(np.diff(env_t)) / 1e9, (0.3, 1.0, 4.0))
     dy = np.diff(rise)[pair]
     best = (np.inf, 0.0)
     for L in np.arange(*cfg.latency_grid_s):

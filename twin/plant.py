@@ -401,9 +401,8 @@ class TwinPlant:
         # ``thermal.step`` gives each tick's rise at the tick's end (its power heated the surface over it);
         # at the tick's start t_k, where the frames and the truth are stamped, the surface is at the
         # previous tick's value
-        dt_at = np.r_[self._dt_last, dt_rise[:-1]] if m else dt_rise
-        if m:
-            self._dt_last = float(dt_rise[-1])
+        carried = np.r_[self._dt_last, dt_rise]
+        dt_at, self._dt_last = carried[:-1], float(carried[-1])
         frames = self._frames(k0, m, t_k, pos, rot, s, dirs, bins, dt_at, cut)
         volts = self._daq(k0, m, n_act, fvec, f, layer, burst, daq_out)
         jit_rx = np.abs(tick_noise[:, 2:4]) * 4e-4 + 5e-4

@@ -48,8 +48,8 @@ from typing import Iterable, Iterator
 
 import numpy as np
 from scipy.optimize import nnls
-from scipy.signal import lfilter
 
+from labeling.labels import lag_basis
 from schemas.errors import DataError
 
 HOP = 256
@@ -244,8 +244,7 @@ def estimate_offset(env_t: np.ndarray, env: np.ndarray, ir_t_own: np.ndarray, ho
         raise DataError(f"cannot align force and IR: no onset of cutting in the {which}; declare the offset "
                         "([thermal.time] clock = 'shared', offset_s) or a trigger channel")
     coarse = int(env_t[i_f]) - int(ir_t_own[i_h])
-    dt = float(np.median(np.diff(env_t))) / 1e9
-    basis = [lfilter([1 - np.exp(-dt / tau)], [1, -np.exp(-dt / tau)], env) for tau in LAGS_S]
+    basis = lag_basis(env, float(np.median(np.diff(env_t))) / 1e9, LAGS_S)
     use = (ir_t_own + coarse - env_t[i_f]) / 1e9 >= settle_s
     t_use, dy = ir_t_own[use], np.diff(hot[use])
     if len(dy) < 10:

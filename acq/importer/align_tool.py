@@ -40,10 +40,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.signal import lfilter
 
 from labeling import CameraModel, LabelConfig, fresh_surface_rise
-from labeling.labels import FLAG_OK, saline_temp_c
+from labeling.labels import FLAG_OK, lag_basis, saline_temp_c
 
 from .align import SEARCH_S, _profile, _search
 
@@ -140,8 +139,7 @@ def refine_offset(env_t: np.ndarray, env: np.ndarray, t_own: np.ndarray, read_fr
     ``onset_offset_s`` (the onsets' difference) + ``search_s`` and at ``first_offset_s`` (the onset
     estimate's answer) where that is inside; None when no candidate leaves ``MIN_PAIRS`` usable frame
     pairs."""
-    dt = float(np.median(np.diff(env_t))) / 1e9
-    basis = [lfilter([1 - np.exp(-dt / tau)], [1, -np.exp(-dt / tau)], env) for tau in TOOL_LAGS_S]
+    basis = lag_basis(env, float(np.median(np.diff(env_t))) / 1e9, TOOL_LAGS_S)
     start = force_onset_ns - int((4.0 + search_s[1]) * 1e9)
     i0 = int(np.searchsorted(t_own + int(first_offset_s * 1e9), start))
     i1 = min(len(t_own), i0 + FRAME_CAP)
