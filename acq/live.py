@@ -57,6 +57,7 @@ from schemas import topics as T
 from schemas.errors import UsageError
 from schemas.rig import DT_MAX_C, F_MAX_N
 
+from .realtime import time_share
 from .writer import ir_message, joints_message, log_message, pose_message
 
 DEFAULT_HOST = "127.0.0.1"
@@ -160,16 +161,6 @@ def _thread_ids() -> set[int]:
         return {int(t) for t in os.listdir("/proc/self/task")}
     except OSError:
         return set()
-
-
-def _yield_cpu(tids: set[int]) -> None:
-    """Lower the priority of the view's own threads only (never the process's or the loop's), so that on
-    a small machine the loop wins the CPU over the view; where that is not allowed nothing changes."""
-    for tid in tids:
-        try:
-            os.setpriority(os.PRIO_PROCESS, tid, max(os.getpriority(os.PRIO_PROCESS, tid), VIEW_NICE))
-        except (OSError, AttributeError):
-            pass
 
 
 def _schema(msg_type) -> Any:
@@ -280,7 +271,9 @@ class LiveView:
         except RuntimeError as exc:
             raise UsageError(f"--live {self.address.host}:{self.address.port}: cannot serve there: "
                              f"{str(exc).removeprefix('FoxgloveError: ')}") from None
-        _yield_cpu(_thread_ids() - before)  # the server's threads (the publisher holds the GIL: not it)
+        # the server's threads yield the CPU to the loop (the publisher holds the GIL: not it), and leave a
+        # real-time policy they inherited (acq.realtime) to the threads that take the interpreter's lock
+        time_share(_thread_ids() - before, VIEW_NICE)
         self._channels = {t: foxglove.Channel(t, schema=_schema(m), message_encoding="protobuf", context=self._context)
                           for t, m in PROTO_TOPICS.items()}
         self._channels.update({t: foxglove.Channel(t, schema={"type": "object", "properties": p}, context=self._context)

@@ -17,7 +17,7 @@ side: with the lean NumPy passes the runtime uses, and with the same networks th
 
 Usage: python bench/runtime.py --policy models/policy --observer models/observer [--specimen rib-02]
        [--protocol line|spiral]
-       [--trials 3] [--live | --groove] [--served] [--realtime]
+       [--trials 3] [--live | --groove] [--served] [--realtime] [--rt-priority 20]
 
 On the virtual clock (the default) the twin's loop runs several times faster than real time, and a live
 client receives that many more messages per second; ``--realtime`` paces the trials to the wall clock,
@@ -27,7 +27,8 @@ as on a rig, where the loop idles between ticks.
 from __future__ import annotations
 
 import argparse
-import subprocess
+import os
+import signal
 import sys
 import tempfile
 import time
@@ -40,6 +41,7 @@ _ROOT = str(Path(__file__).resolve().parents[1])
 sys.path[:] = [_ROOT] + [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
 
 from acq.live import LiveAddress, open_live  # noqa: E402
+from acq.realtime import realtime_priority  # noqa: E402
 from runtime.belief import DecisionLoop  # noqa: E402
 from runtime.config import TrialConfig  # noqa: E402
 from runtime.loop import ClosedLoop  # noqa: E402
@@ -72,6 +74,9 @@ def main() -> None:
     ap.add_argument("--live-clients", type=int, default=1, help="with --live: clients connected (0 or 1)")
     ap.add_argument("--client-nice", type=int, default=0,
                     help="with --live: the client process's nice value (a viewer beside the loop on a small machine)")
+    ap.add_argument("--rt-priority", type=int, default=None,
+                    help="run both sides under SCHED_FIFO at this priority (runtime run --rt-priority); the "
+                         "client stays time-shared")
     ap.add_argument("--groove", action="store_true", help="compare with the groove-heat term instead of PyTorch")
     ap.add_argument("--realtime", action="store_true",
                     help="run the trials on the wall clock (as a rig does, `runtime run --realtime`), not the virtual one")
@@ -103,7 +108,8 @@ def main() -> None:
 
     ClosedLoop.decision_tick, ClosedLoop.servo_tick, DecisionLoop.feed = dec, srv, feed
     histories = []
-    with tempfile.TemporaryDirectory() as tmp:
+    with realtime_priority(a.rt_priority) as sched, tempfile.TemporaryDirectory() as tmp:
+        print(f"the loop's thread: {sched}")
         protocol = a.protocol or ("spiral" if a.specimen.startswith("skull") else "line")
         cfgs = {m: TrialConfig(policy=a.policy, observer=a.observer, out=Path(tmp) / m, specimen=a.specimen,
                                protocol=protocol, groove_heat=GrooveHeatConfig(enabled=m == "groove"),
@@ -135,7 +141,8 @@ def main() -> None:
         lean_obs.predict_latest = predict
         if view is not None:
             if client is not None:
-                client.terminate()
+                os.kill(client, signal.SIGTERM)
+                os.waitpid(client, 0)
             view.close()
     ClosedLoop.decision_tick, ClosedLoop.servo_tick, DecisionLoop.feed = orig_d, orig_s, orig_f
     targets = {"decision": 5.0, "servo": 0.5}
@@ -179,13 +186,15 @@ def main() -> None:
 
 
 def live_client(clients: int = 1, nice: int = 0):
-    """A live view on a free loopback port and one client process subscribed to all of it (or none)."""
+    """A live view on a free loopback port and one client process subscribed to all of it (or none): its
+    pid. The client is time-shared even when the bench runs under ``--rt-priority``, as a viewer would be."""
     view = open_live(LiveAddress("127.0.0.1", 0))
     if clients < 1:
         return view, None
-    client = subprocess.Popen(["nice", "-n", str(nice), sys.executable, "-m", "acq.live_probe", str(view.port),
-                               "--seconds", "86400"],
-                              cwd=_ROOT, env={"PYTHONPATH": _ROOT, "PATH": "/usr/bin:/bin"}, stdout=subprocess.DEVNULL)
+    argv = ["nice", "-n", str(nice), sys.executable, "-m", "acq.live_probe", str(view.port), "--seconds", "86400"]
+    client = os.posix_spawnp("nice", argv, {"PYTHONPATH": _ROOT, "PATH": "/usr/bin:/bin"},
+                             file_actions=[(os.POSIX_SPAWN_OPEN, 1, os.devnull, os.O_WRONLY, 0)],
+                             scheduler=(os.SCHED_OTHER, os.sched_param(0)))
     time.sleep(2.0)  # connected and subscribed
     return view, client
 

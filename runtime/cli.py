@@ -86,11 +86,14 @@ def main():
               help="The safety filter between the learned policy and the robot (runtime.safety_filter).")
 @click.option("--specimen-file", type=click.Path(path_type=Path), default=None,
               help="Twin: a specimen file's constants (e.g. from acq twin-calibrate); it must name --specimen.")
+@click.option("--rt-priority", type=int, default=None, metavar="1-99",
+              help="Run the loop under real-time scheduling (Linux SCHED_FIFO) at this priority, ahead of everything "
+                   "else on the machine (a viewer, other jobs); needs root, CAP_SYS_NICE or ulimit -r (docs/live.md).")
 @groove_options
 @live_options
 def run(rig, registration, specimen, policy_path, observer_path, trials, out, constant, constant_from, protocol, seed,
         servo_hz, decision_hz, max_duration, realtime, overwrite, twin_profile, tool_wear, safety_filter,
-        specimen_file, groove_heat, groove_cool_tau, live, live_allow_remote):
+        specimen_file, rt_priority, groove_heat, groove_cool_tau, live, live_allow_remote):
     """Run closed-loop trials; each is a session folder with summary.json. Repeat k cuts transect k of the
     specimen (another line across the rib, another flap position on the skull).
 
@@ -104,7 +107,10 @@ def run(rig, registration, specimen, policy_path, observer_path, trials, out, co
       runtime run --specimen skull-a --protocol spiral --trials 1 --out data/trials
       runtime run --rig data/rigs/paper.toml --registration rib-07.toml --specimen rib-07 --trials 1
       runtime run --specimen rib-02 --trials 1 --realtime --live 8765   # watch it in Foxglove (docs/live.md)
+      sudo runtime run --specimen rib-02 --trials 1 --realtime --live 8765 --rt-priority 20   # the loop first
     """
+    from acq.realtime import realtime_priority
+
     from . import trial
 
     with usage_errors():
@@ -119,7 +125,7 @@ def run(rig, registration, specimen, policy_path, observer_path, trials, out, co
         if not Path(p).is_dir():
             raise UsageError(f"{name} {p} is not a bundle folder")
     address = parse_live(live, live_allow_remote) if live is not None else None
-    with live_view(address) as view:
+    with realtime_priority(rt_priority), live_view(address) as view:  # the view's publisher inherits the policy
         failed = trial_failures(trial.run(cfg, progress=_show_trial, live=view))
     for line in failed:
         click.echo(line, err=True)

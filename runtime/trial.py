@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from acq.clock import VirtualClock, WallClock
+from acq.realtime import describe as scheduling
 from acq.rig import TwinOptions, make_rig
 from acq.session import DeviceStartError, SessionRun
 from acq.specimen_file import load_specimen_file
@@ -295,7 +296,8 @@ def summarise_trial(cfg: TrialConfig, bundles: Bundles, ts: TrialSetup, loop: Cl
             "cooling_dwell_s": loop.safety.cooling_dwell_s(rec.t_end_ns),
             **hold_counts(loop), **rec.filter_summary(1.0 / cfg.decision_hz),
             **(loop.ir.summary() if loop.ir is not None else {}),
-            "timing": {"clock": ts.clock.describe()["kind"], "servo_hz": cfg.servo.rate_hz, **rec.timing()},
+            "timing": {"clock": ts.clock.describe()["kind"], "servo_hz": cfg.servo.rate_hz,
+                       "scheduling": scheduling(), **rec.timing()},
             "session": ts.session_id}
 
 
