@@ -16,6 +16,7 @@ from schemas.errors import DataError, UsageError
 from twin.profile import PROFILES as TWIN_PROFILES
 
 from .live import live_options, live_view, parse_live
+from .realtime import realtime_priority, rt_priority_option
 from .recorder import RecordConfig, ScheduleStep, record, validate_config
 
 err = Console(stderr=True, soft_wrap=True)
@@ -70,9 +71,10 @@ def main() -> None:
 @click.option("--quiet", is_flag=True, help="No progress display.")
 @click.option("--specimen-file", type=click.Path(path_type=Path), default=None,
               help="Twin: a specimen file's constants (e.g. from acq twin-calibrate); it must name --specimen.")
+@rt_priority_option
 @live_options
 def record_cmd(rig, specimen, protocol, v_f, n, a_p, duration, seed, transect, twin_profile, tool_wear, realtime,
-               schedule, session_id, out, overwrite, quiet, specimen_file, live, live_allow_remote):
+               schedule, session_id, out, overwrite, quiet, specimen_file, rt_priority, live, live_allow_remote):
     """Record one session and print its folder.
 
     \b
@@ -90,7 +92,7 @@ def record_cmd(rig, specimen, protocol, v_f, n, a_p, duration, seed, transect, t
                            tool_wear_mm3=tool_wear, specimen_file=specimen_file)
         validate_config(cfg)
     address = parse_live(live, live_allow_remote) if live is not None else None
-    with live_view(address) as view:
+    with realtime_priority(rt_priority), live_view(address) as view:  # the view's publisher inherits the policy
         result = record(cfg, live=view) if quiet else _record_with_progress(cfg, view)
     m = result.manifest
     if result.error:

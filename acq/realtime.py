@@ -24,6 +24,16 @@ from typing import Iterator
 from schemas.errors import UsageError
 
 
+def rt_priority_option(command):
+    """The ``--rt-priority N`` option of a command that runs a loop (:func:`realtime_priority`)."""
+    import click
+
+    return click.option("--rt-priority", type=int, default=None, metavar="1-99",
+                        help="Run the loop under real-time scheduling (Linux SCHED_FIFO) at this priority, ahead "
+                             "of everything else on the machine (a viewer, other jobs); needs root, CAP_SYS_NICE "
+                             "or ulimit -r (docs/live.md).")(command)
+
+
 def fifo_priority_range() -> tuple[int, int]:
     """The priorities ``SCHED_FIFO`` takes here (1..99 on Linux); a UsageError where it does not exist."""
     if not hasattr(os, "sched_setscheduler") or not hasattr(os, "SCHED_FIFO"):

@@ -14,6 +14,7 @@ from pathlib import Path
 import click
 
 from acq.live import live_options, live_view, parse_live
+from acq.realtime import realtime_priority, rt_priority_option
 from schemas.cli import (
     cache_option,
     error_message,
@@ -86,9 +87,7 @@ def main():
               help="The safety filter between the learned policy and the robot (runtime.safety_filter).")
 @click.option("--specimen-file", type=click.Path(path_type=Path), default=None,
               help="Twin: a specimen file's constants (e.g. from acq twin-calibrate); it must name --specimen.")
-@click.option("--rt-priority", type=int, default=None, metavar="1-99",
-              help="Run the loop under real-time scheduling (Linux SCHED_FIFO) at this priority, ahead of everything "
-                   "else on the machine (a viewer, other jobs); needs root, CAP_SYS_NICE or ulimit -r (docs/live.md).")
+@rt_priority_option
 @groove_options
 @live_options
 def run(rig, registration, specimen, policy_path, observer_path, trials, out, constant, constant_from, protocol, seed,
@@ -109,8 +108,6 @@ def run(rig, registration, specimen, policy_path, observer_path, trials, out, co
       runtime run --specimen rib-02 --trials 1 --realtime --live 8765   # watch it in Foxglove (docs/live.md)
       sudo runtime run --specimen rib-02 --trials 1 --realtime --live 8765 --rt-priority 20   # the loop first
     """
-    from acq.realtime import realtime_priority
-
     from . import trial
 
     with usage_errors():

@@ -23,6 +23,7 @@ def _bad_inputs(tmp):
         ("acq", ["info", tmp / "no_session"], 1),
         ("acq", ["record", "--schedule", tmp / "no_steps.csv", "--out", tmp / "s"], 2),
         ("acq", ["rig", "check", tmp / "no_rig.toml"], 2),
+        ("acq", ["record", "--rt-priority", "100", "--out", tmp / "s"], 2),
         ("features", ["build", tmp / "no_sessions", "--out", tmp / "ds"], 2),
         ("features", ["info", tmp], 1),
         ("train", ["observer", tmp, "--out", tmp / "o"], 1),
@@ -35,7 +36,7 @@ def _bad_inputs(tmp):
     ]
 
 
-@pytest.mark.parametrize("case", range(12))
+@pytest.mark.parametrize("case", range(13))
 def test_bad_input_is_one_error_line_on_stderr_and_its_exit_code(tmp_path, case):
     name, args, code = _bad_inputs(tmp_path)[case]
     r = CliRunner().invoke(_main(name), [str(a) for a in args])
