@@ -1,11 +1,14 @@
 """Real-time scheduling of the loop's thread (``acq.realtime``): set, inherited by its threads, restored."""
 
+import json
 import os
+import subprocess
+import sys
 import threading
+from pathlib import Path
 
 import pytest
 
-from acq.live import LiveAddress, _thread_ids, open_live
 from acq.realtime import describe, realtime_priority, time_share
 from schemas.errors import UsageError
 
@@ -74,24 +77,31 @@ def test_the_thread_and_the_threads_it_starts_run_fifo_and_the_policy_comes_back
     assert describe() == before
 
 
+_VIEW_UNDER_FIFO = """
+import json
+from acq.live import LiveAddress, _thread_ids, open_live
+from acq.realtime import describe, realtime_priority
+before = _thread_ids()
+with realtime_priority(7):
+    view = open_live(LiveAddress("127.0.0.1", 0))
+print(json.dumps({"publisher": describe(view._thread.native_id), "main": describe(),
+                  "server": [describe(t) for t in _thread_ids() - before - {view._thread.native_id}]}))
+view.close()
+"""
+
+
 @linux
 def test_the_live_views_server_threads_are_time_shared_and_its_publisher_is_not():
     if not _permitted(7):
         pytest.skip("this process may not use SCHED_FIFO")
-    before = _thread_ids()
-    with realtime_priority(7):
-        view = open_live(LiveAddress("127.0.0.1", 0))
-    try:
-        new = _thread_ids() - before
-        publisher = view._thread.native_id
-        assert publisher in new and describe(publisher) == "SCHED_FIFO 7"
-        server = new - {publisher}
-        assert server, "the server starts threads of its own"
-        for tid in server:
-            assert describe(tid).startswith("SCHED_OTHER nice "), (tid, describe(tid))
-            assert int(describe(tid).rsplit(" ", 1)[1]) >= 10
-    finally:
-        view.close()
+    # a fresh interpreter: the SDK starts its server's threads once per process
+    out = subprocess.run([sys.executable, "-c", _VIEW_UNDER_FIFO], capture_output=True, text=True, timeout=60,
+                         env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])}, check=True)
+    seen = json.loads(out.stdout.strip().splitlines()[-1])
+    assert seen["publisher"] == "SCHED_FIFO 7" and seen["main"] != "SCHED_FIFO 7"
+    assert seen["server"], "the server starts threads of its own"
+    for s in seen["server"]:
+        assert s.startswith("SCHED_OTHER nice ") and int(s.rsplit(" ", 1)[1]) >= 10, seen
 
 
 @linux
