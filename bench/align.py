@@ -18,7 +18,7 @@ this error; the error against the injected offset is printed as well. The unit i
 specimen (no repeats of one specimen). ``uncertainty_s`` is checked as well: the share of sessions whose
 error is within twice it.
 
-    PYTHONPATH=. python bench/align.py [--specimens rib-17,rib-18,...] [--feeds 2.5,3.5,...] [--seconds 12]
+    PYTHONPATH=. python bench/align.py [--specimens rib-17,rib-18,...] [--feeds 2.5,3.5,...] [--seconds 12 | 0]
 """
 
 from __future__ import annotations
@@ -40,7 +40,7 @@ FEEDS = "2.5,3.5,3.0,2.0,4.5,1.5,5.0,3.0"
 
 def measure(specimen: str, v_f: float, seed: int, seconds: float, work: Path) -> dict:
     offset = float(np.random.default_rng(seed).uniform(-1.0, 1.0))
-    rec = record(RecordConfig(out=work / "rec", specimen=specimen, v_f=v_f, duration_s=seconds, seed=seed,
+    rec = record(RecordConfig(out=work / "rec", specimen=specimen, v_f=v_f, duration_s=seconds or None, seed=seed,
                               session_id=f"{specimen}-{seed}"))
     mapping = export_session(rec.path, work / f"x-{specimen}-{seed}", ExportOptions(ir_offset_s=offset))
     imp = run_import(ImportConfig(mapping=mapping, out=work / "imp", overwrite=True))
@@ -50,7 +50,7 @@ def measure(specimen: str, v_f: float, seed: int, seconds: float, work: Path) ->
     onset_only = (al["force_onset_ns"] - al["ir_onset_own_clock_ns"]) / 1e9
     to_exposure = err - (al["offset_s"] - onset_only)  # the onset difference alone, against the exposures
     hot = err - (al["offset_s"] - al.get("hot_spot_offset_s", al["offset_s"]))
-    return {"specimen": specimen, "v_f": v_f, "injected_s": offset, "onset_err_s": to_exposure, "hot_err_s": hot,
+    return {"specimen": specimen, "v_f": v_f, "seconds": rec.manifest.duration_s, "injected_s": offset, "onset_err_s": to_exposure, "hot_err_s": hot,
             "fit_err_s": err, "offset_err_s": -al["offset_s"] - offset, "unc_s": al["uncertainty_s"],
             "consistent": al["consistent"], "source": al.get("source", "hot spot"), "weak": al.get("weak", False),
             "unwidened_unc_s": al.get("unwidened_uncertainty_s", al["uncertainty_s"])}
@@ -60,7 +60,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--specimens", default=SPECIMENS)
     ap.add_argument("--feeds", default=FEEDS, help="feed [mm/s] per specimen, in the same order")
-    ap.add_argument("--seconds", type=float, default=12.0)
+    ap.add_argument("--seconds", type=float, default=12.0,
+                    help="recorded length [s] of each cut; 0: the whole cut, through the bone and out (the protocol's length)")
     ap.add_argument("--seed", type=int, default=100)
     args = ap.parse_args()
     specimens, feeds = args.specimens.split(","), [float(v) for v in args.feeds.split(",")]
@@ -71,7 +72,7 @@ def main() -> None:
         for i, (sp, vf) in enumerate(zip(specimens, feeds)):
             rows.append(measure(sp, vf, args.seed + i, args.seconds, Path(tmp)))
             r = rows[-1]
-            print(f"{sp:10s} v_f {vf:3.1f} mm/s  injected {r['injected_s']:+.3f} s  errors: onset difference "
+            print(f"{sp:10s} v_f {vf:3.1f} mm/s  {r['seconds']:4.1f} s  injected {r['injected_s']:+.3f} s  errors: onset difference "
                   f"{r['onset_err_s'] * 1e3:+8.1f} ms, hot spot fit {r['hot_err_s'] * 1e3:+7.1f} ms, acq import "
                   f"({r['source']}) {r['fit_err_s'] * 1e3:+7.1f} ms (uncertainty {r['unc_s'] * 1e3:.1f} ms; "
                   f"against the injected offset {r['offset_err_s'] * 1e3:+.1f} ms)" + ("" if r["consistent"] else

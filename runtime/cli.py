@@ -232,13 +232,14 @@ def compare(trials_dir, constant_dir, protocol, as_json, figures):
 @click.option("--twin-profile", type=click.Choice(TWIN_PROFILES), default="realistic", show_default=True)
 @click.option("--max-duration", type=float, default=None, help="Time limit per trial [s].")
 @click.option("--overwrite", is_flag=True, help="Run every trial again (finished trials are reused otherwise).")
+@rt_priority_option
 @groove_options
 @executor_options
 @live_options
 @cache_option
 def eval_(specimens, population, kind, prefix, policy_path, observer_path, out, baseline, safety_filter, workers,
-          seed, twin_profile, max_duration, overwrite, groove_heat, groove_cool_tau, executor, ray_address, retries,
-          live, live_allow_remote, cache):
+          seed, twin_profile, max_duration, overwrite, rt_priority, groove_heat, groove_cool_tau, executor, ray_address,
+          retries, live, live_allow_remote, cache):
     """Evaluate the learned policy against constant baselines over specimens (the unit of replication).
 
     One trial per specimen and policy; paired statistics over specimens (bootstrap 95 % CI of the mean
@@ -271,13 +272,17 @@ def eval_(specimens, population, kind, prefix, policy_path, observer_path, out, 
             prefix=prefix, groove_heat=groove_heat, groove_cool_tau_s=groove_cool_tau)
     ex = executor_config(executor, workers, ray_address, retries)
     address = parse_live(live, live_allow_remote) if live is not None else None
+    if rt_priority is not None and address is None and not (ex.kind == "local" and ex.workers == 1):
+        raise UsageError(f"--rt-priority {rt_priority}: the trials must run in this process, not in worker "
+                         "processes that would inherit it (use --workers 1, or --live)")
     from schemas.storage import display
 
     with _staged_eval(cfg, cache) as cfg:  # URLs: local copies in the cache; the output uploaded at the end
         for p, given, name in ((cfg.policy, policy_path, "--policy"), (cfg.observer, observer_path, "--observer")):
             if not Path(p).is_dir():
                 raise UsageError(f"{name} {display(given)} is not a bundle folder")
-        with executor_session(ex), live_view(address) as view:  # with a view, every trial runs in this process
+        with executor_session(ex), realtime_priority(rt_priority), live_view(address) as view:
+            # with a view, every trial runs in this process; the view's publisher inherits the policy
             result = evaluate.run(cfg, progress=_show_eval_trial, live=view, executor=ex,
                                   on_tasks=lambda c: click.echo(c.describe(), err=True))
     failed = [f"trial {f['policy']}/{f['session']}: {f['fault'] if f['fault'] is not None else f['session_status']}"

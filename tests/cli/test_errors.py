@@ -30,13 +30,15 @@ def _bad_inputs(tmp):
         ("runtime", ["compare", tmp / "no_trials"], 1),
         ("runtime", ["run", "--policy", tmp / "no_policy", "--observer", tmp, "--out", tmp / "t"], 2),
         ("runtime", ["run", "--policy", tmp, "--observer", tmp, "--out", tmp / "t", "--rt-priority", "0"], 2),
+        ("runtime", ["eval", "--specimens", "rib-04,rib-05", "--policy", tmp, "--observer", tmp, "--out", tmp / "e",
+                     "--workers", "2", "--rt-priority", "20"], 2),
         ("macro", ["demo", "--out", tmp / "a_file"], 2),
         ("macro", ["acq", "info", tmp / "no_session"], 1),
         ("macro", ["runtime", "run", "--trials", "0"], 2),
     ]
 
 
-@pytest.mark.parametrize("case", range(13))
+@pytest.mark.parametrize("case", range(14))
 def test_bad_input_is_one_error_line_on_stderr_and_its_exit_code(tmp_path, case):
     name, args, code = _bad_inputs(tmp_path)[case]
     r = CliRunner().invoke(_main(name), [str(a) for a in args])
