@@ -34,7 +34,7 @@ from acq.importer import ImportConfig, run_import
 from acq.importer.export_fixture import ExportOptions, export_session
 from acq.recorder import RecordConfig, record
 
-SPECIMENS = "rib-81,rib-82,rib-83,rib-84,rib-85,rib-86,rib-87,rib-88"  # fresh when docs/import.md was measured
+SPECIMENS = "rib-89,rib-90,rib-91,rib-92,rib-93,rib-94,rib-95,rib-96"  # fresh when docs/import.md was measured
 FEEDS = "2.5,3.5,3.0,2.0,4.5,1.5,5.0,3.0"
 
 

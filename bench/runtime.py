@@ -3,7 +3,9 @@ twin closed-loop speed as a multiple of real time. Targets: decision p99 < 5 ms,
 
 With ``--live``, the second run of each seed is not the PyTorch one but the lean one with the live view
 (``acq.live``, what ``--live`` serves) and one client subscribed to every channel (``acq.live_probe``, in
-its own process, as Foxglove would be): the tick p99 with and without it (target: within 10 %).
+its own process, as Foxglove would be): the tick p99 with and without it (target: within 10 %). With
+``--live --null`` both sides run without it: how far that ratio strays between identical sides, the
+yardstick for the target.
 
 With ``--groove``, the second run of each seed is the lean one with the thermal bound's groove-heat
 term (``runtime run --groove-heat``) instead of the PyTorch one: its cost per tick, on the same twin.
@@ -72,6 +74,9 @@ def main() -> None:
     ap.add_argument("--served", action="store_true", help="also a wall-clock trial through the real protocols")
     ap.add_argument("--live", action="store_true", help="compare with the live view and one client instead of PyTorch")
     ap.add_argument("--live-clients", type=int, default=1, help="with --live: clients connected (0 or 1)")
+    ap.add_argument("--null", action="store_true",
+                    help="with --live: the second side runs without the view too (an A/A comparison: how far the "
+                         "ratio strays between identical sides)")
     ap.add_argument("--client-nice", type=int, default=0,
                     help="with --live: the client process's nice value (a viewer beside the loop on a small machine)")
     ap.add_argument("--rt-priority", type=int, default=None,
@@ -81,6 +86,8 @@ def main() -> None:
     ap.add_argument("--realtime", action="store_true",
                     help="run the trials on the wall clock (as a rig does, `runtime run --realtime`), not the virtual one")
     a = ap.parse_args()
+    if a.null and not a.live:
+        sys.exit("--null is a control for --live: give both")
     if a.live and a.groove:
         sys.exit("--live and --groove are two different comparisons: pick one")
     modes = ("lean", "live") if a.live else ("lean", "groove") if a.groove else ("lean", "pytorch")
@@ -118,7 +125,7 @@ def main() -> None:
         bundles = {m: load_bundles(cfgs[m]) for m in modes}
         if "pytorch" in modes:
             pytorch_per_tick(bundles["pytorch"])
-        view, client = live_client(a.live_clients, a.client_nice) if a.live else (None, None)
+        view, client = live_client(a.live_clients, a.client_nice) if a.live and not a.null else (None, None)
         lean_obs = bundles["lean"].observer
         predict = lean_obs.predict_latest
 
@@ -133,7 +140,7 @@ def main() -> None:
                 t0 = time.perf_counter()
                 sent = view.published if view is not None else 0
                 s = run_trial(cfgs[m], bundles[m], seed, constant=False, live=view if m == "live" else None)
-                if m == "live":
+                if m == "live" and view is not None:
                     print(f"live view, seed {seed}: {s['live_drops']} drops, {view.published - sent} messages "
                           "published")
                 speed[m][1] += time.perf_counter() - t0
@@ -159,8 +166,8 @@ def main() -> None:
             continue
         if a.live:
             lp, vp = pct["lean"][k], pct["live"][k]
-            print(f"{k:9s} tick: without --live p50 {lp[0]:.3f} ms  p99 {lp[1]:.3f} ms | with --live and "
-                  f"{a.live_clients} client(s) "
+            side = "without it again (--null)" if a.null else f"with --live and {a.live_clients} client(s)"
+            print(f"{k:9s} tick: without --live p50 {lp[0]:.3f} ms  p99 {lp[1]:.3f} ms | {side} "
                   f"p50 {vp[0]:.3f} ms  p99 {vp[1]:.3f} ms (n={len(times['live'][k])}; live / plain p99 = "
                   f"{vp[1] / lp[1]:.3f}, target <= 1.10)")
             continue
