@@ -11,8 +11,9 @@ needs: its writer and live-view publisher take the interpreter's lock, and one o
 holding it would stall the loop anyway. Threads that never take the lock (the live view's server) are
 handed back to time sharing by their owner (:func:`time_share`). Processes started inside inherit it too.
 
-The kernel keeps 5 % of each second for time-shared work (``/proc/sys/kernel/sched_rt_runtime_us``), so a
-loop that never sleeps (the twin's virtual clock) cannot lock a machine up.
+By default the kernel keeps 5 % of each second for time-shared work (``/proc/sys/kernel/sched_rt_runtime_us``
+of ``sched_rt_period_us``), so a loop that never sleeps (the twin's virtual clock) does not lock a machine
+up; where that reserve is turned off (-1), it can.
 """
 
 from __future__ import annotations
