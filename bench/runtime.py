@@ -5,7 +5,8 @@ With ``--live``, the second run of each seed is not the PyTorch one but the lean
 (``acq.live``, what ``--live`` serves) and one client subscribed to every channel (``acq.live_probe``, in
 its own process, as Foxglove would be): the tick p99 with and without it (target: within 10 %). With
 ``--live --null`` both sides run without it: how far that ratio strays between identical sides, the
-yardstick for the target.
+yardstick for the target. The ratio comes with a 95 % bootstrap interval over the trial pairs (whole
+trials resampled: a trial's ticks are not independent of each other).
 
 With ``--groove``, the second run of each seed is the lean one with the thermal bound's groove-heat
 term (``runtime run --groove-heat``) instead of the PyTorch one: its cost per tick, on the same twin.
@@ -93,6 +94,7 @@ def main() -> None:
     modes = ("lean", "live") if a.live else ("lean", "groove") if a.groove else ("lean", "pytorch")
     times = {m: {"decision": [], "servo": [], "feed": []} for m in modes}
     speed = {m: [0.0, 0.0] for m in modes}  # trial s, wall s
+    ends = {m: [] for m in modes}  # per trial: how many ticks of each kind the mode had timed by its end
     cur = {"mode": "lean"}
     orig_d, orig_s, orig_f = ClosedLoop.decision_tick, ClosedLoop.servo_tick, DecisionLoop.feed
 
@@ -145,6 +147,7 @@ def main() -> None:
                           "published")
                 speed[m][1] += time.perf_counter() - t0
                 speed[m][0] += s["duration_s"]
+                ends[m].append({k: len(v) for k, v in times[m].items()})
         lean_obs.predict_latest = predict
         if view is not None:
             if client is not None:
@@ -167,9 +170,12 @@ def main() -> None:
         if a.live:
             lp, vp = pct["lean"][k], pct["live"][k]
             side = "without it again (--null)" if a.null else f"with --live and {a.live_clients} client(s)"
+            lo, hi = ratio_interval(per_trial(times["lean"][k], ends["lean"], k),
+                                    per_trial(times["live"][k], ends["live"], k))
             print(f"{k:9s} tick: without --live p50 {lp[0]:.3f} ms  p99 {lp[1]:.3f} ms | {side} "
                   f"p50 {vp[0]:.3f} ms  p99 {vp[1]:.3f} ms (n={len(times['live'][k])}; live / plain p99 = "
-                  f"{vp[1] / lp[1]:.3f}, target <= 1.10)")
+                  f"{vp[1] / lp[1]:.3f}, 95 % interval over the {a.trials} trial pairs {lo:.3f}-{hi:.3f}; "
+                  "target <= 1.10)")
             continue
         lp, tp = pct["lean"][k], pct["pytorch"][k]
         print(f"{k:9s} tick: p50 {lp[0]:.3f} ms  p99 {lp[1]:.3f} ms  (n={len(times['lean'][k])}; p99 / target "
@@ -190,6 +196,28 @@ def main() -> None:
               "(including twin, recording and finalising)")
     if a.served:
         served(a)
+
+
+def per_trial(values: list, ends: list[dict], kind: str) -> list[np.ndarray]:
+    """One mode's tick times of one kind, split into its trials."""
+    cut = [0] + [e[kind] for e in ends]
+    return [np.asarray(values[a:b]) for a, b in zip(cut, cut[1:])]
+
+
+def ratio_interval(plain: list[np.ndarray], other: list[np.ndarray], n_boot: int = 2000,
+                   seed: int = 0) -> tuple[float, float]:
+    """95 % bootstrap interval of p99(other) / p99(plain), the ticks pooled over trials as the figure pools
+    them, resampling whole trial pairs (one seed: its two sides ran one after the other): the trial is the
+    unit that repeats, its ticks are not independent of each other."""
+    rng = np.random.default_rng(seed)
+    n = len(plain)
+    ratios = np.empty(n_boot)
+    for b in range(n_boot):
+        pick = rng.integers(0, n, n)
+        ratios[b] = (np.percentile(np.concatenate([other[i] for i in pick]), 99)
+                     / np.percentile(np.concatenate([plain[i] for i in pick]), 99))
+    lo, hi = np.percentile(ratios, [2.5, 97.5])
+    return float(lo), float(hi)
 
 
 def live_client(clients: int = 1, nice: int = 0):
