@@ -20,7 +20,7 @@ side: with the lean NumPy passes the runtime uses, and with the same networks th
 
 Usage: python bench/runtime.py --policy models/policy --observer models/observer [--specimen rib-02]
        [--protocol line|spiral]
-       [--trials 3] [--live | --groove] [--served] [--realtime] [--rt-priority 20]
+       [--trials 3] [--live [--null] | --groove] [--served] [--realtime] [--rt-priority 20]
 
 On the virtual clock (the default) the twin's loop runs several times faster than real time, and a live
 client receives that many more messages per second; ``--realtime`` paces the trials to the wall clock,
