@@ -42,6 +42,19 @@ def fifo_priority_range() -> tuple[int, int]:
     return os.sched_get_priority_min(os.SCHED_FIFO), os.sched_get_priority_max(os.SCHED_FIFO)
 
 
+def permitted(priority: int = 1) -> bool:
+    """Whether this thread may take ``SCHED_FIFO`` at ``priority`` here (tried, and put back at once)."""
+    if not hasattr(os, "sched_setscheduler") or not hasattr(os, "SCHED_FIFO"):
+        return False
+    before = os.sched_getscheduler(0), os.sched_getparam(0)
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (PermissionError, OSError):
+        return False
+    os.sched_setscheduler(0, *before)
+    return True
+
+
 @contextmanager
 def realtime_priority(priority: int | None) -> Iterator[str]:
     """Run the calling thread, and the threads it starts, under ``SCHED_FIFO`` at ``priority``.

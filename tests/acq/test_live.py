@@ -19,6 +19,7 @@ from mcap.reader import make_reader
 
 from acq.live import LiveAddress, open_live, parse_live
 from acq.live_probe import Probe
+from acq.realtime import permitted, realtime_priority
 from acq.recorder import RecordConfig, record
 from schemas.errors import UsageError
 
@@ -96,6 +97,28 @@ def test_a_client_receives_every_schema_and_the_mcap_bytes(tmp_path, idle_machin
     force = [json.loads(p) for _, p in got.messages["/live/force"]]
     assert 500 <= len(force) <= 601 and force[-1]["f_max"] == 27.0
     assert "live view: 0 messages dropped (live_drops)" in res.manifest.notes
+
+
+def test_under_realtime_scheduling_the_client_gets_every_schema_and_the_session_is_the_same(tmp_path,
+                                                                                            idle_machine):
+    if not permitted(5):
+        pytest.skip("this process may not use SCHED_FIFO")
+    plain = _recorded(tmp_path, "plain", seconds=2.0)
+    with realtime_priority(5):  # the view's publisher inherits the policy; its server threads do not
+        view = open_live(LiveAddress("127.0.0.1", 0))
+    with view:
+        probe = Probe(view.port).start()  # the client stays time-shared, as a viewer would
+        assert probe.connected()
+        time.sleep(0.3)
+        with realtime_priority(5):
+            live = _recorded(tmp_path, "live", view, seconds=2.0)
+        assert view.wait_published()
+        time.sleep(0.5)
+    got = probe.stop()
+    assert set(got.messages) == set(got.channels) - {"/runtime/belief"}
+    assert 6 <= len(got.messages["/thermal/raw"]) <= 11  # 5 Hz of 2 s
+    assert "live view: 0 messages dropped (live_drops)" in live.manifest.notes
+    assert _table_hashes(plain.path) == _table_hashes(live.path)
 
 
 def _table_hashes(folder):

@@ -9,20 +9,10 @@ from pathlib import Path
 
 import pytest
 
-from acq.realtime import describe, realtime_priority, time_share
+from acq.realtime import describe, permitted, realtime_priority, time_share
 from schemas.errors import UsageError
 
 linux = pytest.mark.skipif(not hasattr(os, "sched_setscheduler"), reason="SCHED_FIFO is Linux's")
-
-
-def _permitted(priority: int = 1) -> bool:
-    before = os.sched_getscheduler(0), os.sched_getparam(0)
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-    except PermissionError:
-        return False
-    os.sched_setscheduler(0, *before)
-    return True
 
 
 def _policy_of_a_new_thread() -> str:
@@ -63,7 +53,7 @@ def test_without_the_permission_one_line_says_how_to_get_it(monkeypatch):
 
 @linux
 def test_the_thread_and_the_threads_it_starts_run_fifo_and_the_policy_comes_back():
-    if not _permitted(7):
+    if not permitted(7):
         pytest.skip("this process may not use SCHED_FIFO")
     before = describe()
     assert before != "SCHED_FIFO 7"
@@ -92,7 +82,7 @@ view.close()
 
 @linux
 def test_the_live_views_server_threads_are_time_shared_and_its_publisher_is_not():
-    if not _permitted(7):
+    if not permitted(7):
         pytest.skip("this process may not use SCHED_FIFO")
     # a fresh interpreter: the SDK starts its server's threads once per process
     out = subprocess.run([sys.executable, "-c", _VIEW_UNDER_FIFO], capture_output=True, text=True, timeout=60,
@@ -106,7 +96,7 @@ def test_the_live_views_server_threads_are_time_shared_and_its_publisher_is_not(
 
 @linux
 def test_time_share_hands_a_fifo_thread_back_and_lowers_it():
-    if not _permitted(7):
+    if not permitted(7):
         pytest.skip("this process may not use SCHED_FIFO")
     ready, done, tid = threading.Event(), threading.Event(), []
 
