@@ -30,6 +30,12 @@ def free_port() -> int:
             return port
 
 
+@pytest.fixture
+def live_port() -> int:
+    """A port for a test's live view (``free_port``: port 0 could draw ADS's 48898)."""
+    return free_port()
+
+
 @pytest.fixture(autouse=True, scope="session")
 def _one_compute_thread_per_test_process():
     from training.scoped import torch_threads

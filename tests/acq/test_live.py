@@ -68,8 +68,8 @@ def _recorded(tmp_path, name, view=None, seconds=3.0):
     return res
 
 
-def test_a_client_receives_every_schema_and_the_mcap_bytes(tmp_path, idle_machine):
-    view = open_live(LiveAddress("127.0.0.1", 0))
+def test_a_client_receives_every_schema_and_the_mcap_bytes(tmp_path, idle_machine, live_port):
+    view = open_live(LiveAddress("127.0.0.1", live_port))
     with view:
         probe = Probe(view.port).start()
         assert probe.connected()
@@ -100,12 +100,12 @@ def test_a_client_receives_every_schema_and_the_mcap_bytes(tmp_path, idle_machin
 
 
 def test_under_realtime_scheduling_the_client_gets_every_schema_and_the_session_is_the_same(tmp_path,
-                                                                                            idle_machine):
+                                                                                            idle_machine, live_port):
     if not permitted(5):
         pytest.skip("this process may not use SCHED_FIFO")
     plain = _recorded(tmp_path, "plain", seconds=2.0)
     with realtime_priority(5):  # the view's publisher inherits the policy; its server threads do not
-        view = open_live(LiveAddress("127.0.0.1", 0))
+        view = open_live(LiveAddress("127.0.0.1", live_port))
     with view:
         probe = Probe(view.port).start()  # the client stays time-shared, as a viewer would
         assert probe.connected()
@@ -132,9 +132,9 @@ def _table_hashes(folder):
     return out
 
 
-def test_a_client_that_keeps_reconnecting_changes_nothing_in_the_session(tmp_path, idle_machine):
+def test_a_client_that_keeps_reconnecting_changes_nothing_in_the_session(tmp_path, idle_machine, live_port):
     plain = _recorded(tmp_path, "plain", seconds=2.0)
-    view = open_live(LiveAddress("127.0.0.1", 0))
+    view = open_live(LiveAddress("127.0.0.1", live_port))
     with view:
         probe = Probe(view.port, churn_s=0.05).start()
         live = _recorded(tmp_path, "live", view, seconds=2.0)

@@ -68,12 +68,12 @@ def test_the_thread_and_the_threads_it_starts_run_fifo_and_the_policy_comes_back
 
 
 _VIEW_UNDER_FIFO = """
-import json
+import json, sys
 from acq.live import LiveAddress, _thread_ids, open_live
 from acq.realtime import describe, realtime_priority
 before = _thread_ids()
 with realtime_priority(7):
-    view = open_live(LiveAddress("127.0.0.1", 0))
+    view = open_live(LiveAddress("127.0.0.1", int(sys.argv[1])))
 print(json.dumps({"publisher": describe(view._thread.native_id), "main": describe(),
                   "server": [describe(t) for t in _thread_ids() - before - {view._thread.native_id}]}))
 view.close()
@@ -81,11 +81,11 @@ view.close()
 
 
 @linux
-def test_the_live_views_server_threads_are_time_shared_and_its_publisher_is_not():
+def test_the_live_views_server_threads_are_time_shared_and_its_publisher_is_not(live_port):
     if not permitted(7):
         pytest.skip("this process may not use SCHED_FIFO")
     # a fresh interpreter: the SDK starts its server's threads once per process
-    out = subprocess.run([sys.executable, "-c", _VIEW_UNDER_FIFO], capture_output=True, text=True, timeout=60,
+    out = subprocess.run([sys.executable, "-c", _VIEW_UNDER_FIFO, str(live_port)], capture_output=True, text=True, timeout=60,
                          env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])}, check=True)
     seen = json.loads(out.stdout.strip().splitlines()[-1])
     assert seen["publisher"] == "SCHED_FIFO 7" and seen["main"] != "SCHED_FIFO 7"

@@ -17,10 +17,10 @@ from runtime.trial import run_trial
 pytest.importorskip("websockets")
 
 
-def test_a_client_sees_the_belief_and_the_actions_of_a_trial(bundles_dir, bundles, tmp_path):
+def test_a_client_sees_the_belief_and_the_actions_of_a_trial(bundles_dir, bundles, tmp_path, live_port):
     obs, pol = bundles_dir
     cfg = TrialConfig(policy=pol, observer=obs, out=tmp_path, specimen="rib-02", max_duration_s=4.0)
-    view = open_live(LiveAddress("127.0.0.1", 0))
+    view = open_live(LiveAddress("127.0.0.1", live_port))
     with view:
         probe = Probe(view.port).start()
         assert probe.connected()
