@@ -49,7 +49,7 @@ def permitted(priority: int = 1) -> bool:
     before = os.sched_getscheduler(0), os.sched_getparam(0)
     try:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-    except (PermissionError, OSError):
+    except OSError:  # PermissionError included
         return False
     os.sched_setscheduler(0, *before)
     return True
