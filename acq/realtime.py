@@ -35,16 +35,20 @@ def rt_priority_option(command):
                              "or ulimit -r (docs/live.md).")(command)
 
 
+def _has_fifo() -> bool:
+    return hasattr(os, "sched_setscheduler") and hasattr(os, "SCHED_FIFO")
+
+
 def fifo_priority_range() -> tuple[int, int]:
     """The priorities ``SCHED_FIFO`` takes here (1..99 on Linux); a UsageError where it does not exist."""
-    if not hasattr(os, "sched_setscheduler") or not hasattr(os, "SCHED_FIFO"):
+    if not _has_fifo():
         raise UsageError("--rt-priority: real-time scheduling (SCHED_FIFO) needs Linux; leave the option out here")
     return os.sched_get_priority_min(os.SCHED_FIFO), os.sched_get_priority_max(os.SCHED_FIFO)
 
 
 def permitted(priority: int = 1) -> bool:
     """Whether this thread may take ``SCHED_FIFO`` at ``priority`` here (tried, and put back at once)."""
-    if not hasattr(os, "sched_setscheduler") or not hasattr(os, "SCHED_FIFO"):
+    if not _has_fifo():
         return False
     before = os.sched_getscheduler(0), os.sched_getparam(0)
     try:

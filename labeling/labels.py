@@ -268,6 +268,11 @@ def _flag_jumps(t_ns, rise, flag, cfg: LabelConfig) -> None:
         ref_t, ref = t_ns[i], rise[i]
 
 
+#: time constants [s] of bone's fast and slow heating, whose lags of the cutting power model the IR rise
+#: when the offset between the two is estimated (the labeller's latency, the import's onset alignment)
+HEAT_LAGS_S = (0.3, 1.0, 4.0)
+
+
 def lag_basis(x: np.ndarray, dt_s: float, taus_s) -> list[np.ndarray]:
     """``x`` (n,) sampled every ``dt_s`` [s] through a unit-gain first-order lag of each time constant in
     ``taus_s`` [s]: the responses a heat model mixes (sample k's output takes in sample k's input)."""
@@ -291,7 +296,7 @@ def estimate_latency(t_ns, rise, ok, env_t, power, cfg: LabelConfig = LabelConfi
     pair = ok[1:] & ok[:-1]
     if pair.sum() < 20:
         return 0.0
-    basis = lag_basis(power, np.median(np.diff(env_t)) / 1e9, (0.3, 1.0, 4.0))
+    basis = lag_basis(power, np.median(np.diff(env_t)) / 1e9, HEAT_LAGS_S)
     dy = np.diff(rise)[pair]
     best = (np.inf, 0.0)
     for L in np.arange(*cfg.latency_grid_s):

@@ -49,12 +49,11 @@ from typing import Iterable, Iterator
 import numpy as np
 from scipy.optimize import nnls
 
-from labeling.labels import lag_basis
+from labeling.labels import HEAT_LAGS_S, lag_basis
 from schemas.errors import DataError
 
 HOP = 256
 TOP_K = 5
-LAGS_S = (0.3, 1.0, 4.0)
 #: offsets searched [s] (relative to the onsets' difference; positive: the IR later)
 SEARCH_S = (-0.5, 3.0)
 #: an estimate less certain than this [s] is weak: one hop of the features' windows (``FeatureSpec.hop_s``),
@@ -244,7 +243,7 @@ def estimate_offset(env_t: np.ndarray, env: np.ndarray, ir_t_own: np.ndarray, ho
         raise DataError(f"cannot align force and IR: no onset of cutting in the {which}; declare the offset "
                         "([thermal.time] clock = 'shared', offset_s) or a trigger channel")
     coarse = int(env_t[i_f]) - int(ir_t_own[i_h])
-    basis = lag_basis(env, float(np.median(np.diff(env_t))) / 1e9, LAGS_S)
+    basis = lag_basis(env, float(np.median(np.diff(env_t))) / 1e9, HEAT_LAGS_S)
     use = (ir_t_own + coarse - env_t[i_f]) / 1e9 >= settle_s
     t_use, dy = ir_t_own[use], np.diff(hot[use])
     if len(dy) < 10:
